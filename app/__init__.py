@@ -1,0 +1,1 @@
+"""FastAPI + viser dashboard server for tract (no model math lives here)."""
