@@ -1,9 +1,9 @@
-"""Task graph of a phase-structured task (paper Eq. 4).
+"""Task graph of a phase-structured task (paper Eq. 5, the legal set of the Phase Manager).
 
 The paper's contract is a single legal successor n(c) per phase plus explicitly registered
 rework edges R(c); the legal set is L(c) = {c, n(c)} ∪ R(c). We store successors as a tuple so
 that a branching graph can be declared later; ``successor`` enforces the single-successor
-contract that routing (Eqs. 2, 5-7) currently relies on and fails loudly on a branching phase.
+contract that routing (Eqs. 2, 6-8) currently relies on and fails loudly on a branching phase.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ class TaskGraph:
         return c if s is None else s
 
     def legal(self, c: int) -> frozenset[int]:
-        """L(c) = {c, n(c)} ∪ R(c)  (Eq. 4)."""
+        """L(c) = {c, n(c)} ∪ R(c)  (Eq. 5)."""
         return frozenset({c, *self.successors[c], *self.rework[c]})
 
     def is_legal(self, prev: int, nxt: int) -> bool:
