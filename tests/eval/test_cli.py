@@ -1,0 +1,121 @@
+"""`tract eval` end to end: real env, control loop, checkpoints (untrained here), recordings and outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+from eval_standins import random_checkpoints
+
+from tract_core.cli import main
+from tract_core.eval.checkpoints import default_checkpoint_root
+from tract_core.eval.outputs import TRIAL_SCHEMA
+from tract_core.rerun_log import read_series
+
+
+def _check_outputs(out, variants: list[str], trials: int) -> pl.DataFrame:
+    df = pl.read_parquet(out / "trials.parquet")
+    assert df.schema == pl.Schema(TRIAL_SCHEMA)
+    assert df.height == len(variants) * trials
+    assert sorted(set(df["variant"])) == sorted(variants)
+    # the same seeds and friction draws for every variant
+    for seed, g in df.group_by("seed"):
+        assert g["friction_draw"].n_unique() == 1, seed
+    table = (out / "table.md").read_text()
+    assert (
+        "| Method | Full-sequence success ↑ | Wipe completion (%) ↑ | Observed phase ambiguity ↓ | Stall ↓ |"
+        in table
+    )
+    assert (out / "wiping.png").stat().st_size > 10_000
+    for row in df.iter_rows(named=True):
+        rrd = out / row["recording"]
+        gamma = read_series(rrd, "route/gamma")
+        accepted = read_series(rrd, "phase/accepted")
+        raw = read_series(rrd, "phase/raw")
+        assert gamma.height == accepted.height == raw.height == row["ticks"]
+        g = np.array(gamma["scalars"].to_list())
+        assert g.shape == (row["ticks"], 30) and np.all(np.diff(g, axis=1) >= -1e-9)  # monotone γ_j
+        if row["variant"] == "TF":
+            assert read_series(rrd, "integrator/s").height == row["ticks"]
+        else:  # T_R: the integrator is off, so there is no s_t to log
+            with pytest.raises(KeyError):
+                read_series(rrd, "integrator/s")
+        assert read_series(rrd, "board").height >= 2
+        assert (out / row["board_start"]).is_file() and (out / row["board_end"]).is_file()
+    return df
+
+
+def test_eval_writes_every_output(tmp_path):
+    root = random_checkpoints(tmp_path / "ckpt")
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "eval",
+            "--variants",
+            "TF,TR",
+            "--trials",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--checkpoints",
+            str(root),
+            "--time-limit",
+            "2",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    df = _check_outputs(out, ["TF", "TR"], 1)
+    assert set(df["end_reason"]) <= {"time_limit", "stall", "diverged"}  # an untrained policy cannot finish
+    assert not df["success"].any()
+    assert df["duration_s"].max() <= 2.0 + 1e-9
+
+
+def test_eval_rejects_bad_input(tmp_path, capsys):
+    root = random_checkpoints(tmp_path / "ckpt")
+    assert main(["eval", "--variants", "TX", "--out", str(tmp_path / "o")]) == 2
+    assert main(["eval", "--variants", "A0", "--out", str(tmp_path / "o"), "--checkpoints", str(root)]) == 2
+    assert "act" in capsys.readouterr().err  # A0's checkpoint directory is missing
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("")
+    assert (
+        main(["eval", "--variants", "TF", "--out", str(tmp_path / "full"), "--checkpoints", str(root)]) == 2
+    )
+
+
+@pytest.mark.slow
+def test_eval_two_trials_two_workers(tmp_path):
+    root = random_checkpoints(tmp_path / "ckpt")
+    out = tmp_path / "D"
+    rc = main(
+        [
+            "eval",
+            "--variants",
+            "TF,TR",
+            "--trials",
+            "2",
+            "--out",
+            str(out),
+            "--checkpoints",
+            str(root),
+            "--workers",
+            "2",
+            "--friction",
+            "perturbed",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    _check_outputs(out, ["TF", "TR"], 2)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not (default_checkpoint_root() / "tract").is_dir(), reason="shipped checkpoints not trained yet"
+)
+def test_eval_shipped_checkpoints(tmp_path):
+    out = tmp_path / "D"
+    assert main(["eval", "--variants", "TF,TR", "--trials", "2", "--out", str(out), "--no-progress"]) == 0
+    _check_outputs(out, ["TF", "TR"], 2)

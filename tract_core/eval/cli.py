@@ -1,0 +1,63 @@
+"""`tract eval`: closed-loop trials of the paper's variants -> trials.parquet, table.md, wiping.png, .rrd.
+
+    tract eval --variants A0,A1,TP,TU,TR,TF --trials N --seed S --friction nominal|perturbed|both
+               --out DIR [--workers W] [--checkpoints DIR] [--time-limit SECONDS] [--no-record]
+
+Trial i of every variant and condition uses seed S + i. docs/evaluation.md has the protocol.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from tract_core.errors import UsageError
+from tract_core.eval.checkpoints import default_checkpoint_root
+from tract_core.eval.outputs import TRIALS, write_outputs
+from tract_core.eval.protocol import EvalConfig, parse_friction, parse_variants, trial_specs
+from tract_core.eval.runner import check_checkpoints, run_trials
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--variants", default="A0,A1,TP,TU,TR,TF", help="comma-separated (default: all six)")
+    parser.add_argument(
+        "--trials", type=int, default=10, help="trials per variant and condition (default 10)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="trial i uses episode seed SEED + i (default 0)")
+    parser.add_argument("--friction", default="nominal", help="nominal, perturbed or both (default nominal)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory (new or empty)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument(
+        "--checkpoints",
+        type=Path,
+        default=None,
+        help="checkpoint root holding <arch>/ dirs (default: shipped)",
+    )
+    parser.add_argument("--time-limit", type=float, default=EvalConfig.time_limit_s, help="seconds per trial")
+    parser.add_argument("--no-record", action="store_true", help="skip the per-trial .rrd recordings")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    variants = parse_variants(args.variants)
+    specs = trial_specs(variants, parse_friction(args.friction), args.trials, args.seed)
+    if args.time_limit <= 0:
+        raise UsageError(f"--time-limit must be positive, got {args.time_limit}")
+    root = args.checkpoints or default_checkpoint_root()
+    check_checkpoints(root, variants)
+    out: Path = args.out
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f"{out} exists and is not an empty directory")
+    out.mkdir(parents=True, exist_ok=True)
+    config = replace(EvalConfig(), time_limit_s=args.time_limit, record=not args.no_record)
+    rows = run_trials(specs, config, root, out, workers=args.workers, progress=not args.no_progress)
+    command = shlex.join(["tract", *sys.argv[1:]])
+    paths = write_outputs(rows, out, config, command)
+    print(paths["table"].read_text())
+    print(
+        f"wrote {out / TRIALS}, {paths['table'].name}, {paths['figure'].name} and {len(rows)} trials' files"
+    )
+    return 0

@@ -1,0 +1,91 @@
+"""What `tract eval` leaves in its output directory, besides the per-trial recordings and boards.
+
+- ``trials.parquet``: one row per trial (:data:`TRIAL_SCHEMA`);
+- ``table.md``: Table I with Wilson intervals (:mod:`tract_core.eval.table`);
+- ``summary.parquet``: the same table as numbers;
+- ``wiping.png``: the wiping figure (:mod:`tract_core.eval.figure`);
+- ``protocol.json``: the command line and every criterion the trials were held to.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import polars as pl
+
+from tract_core.eval.figure import wiping_figure
+from tract_core.eval.protocol import EvalConfig
+from tract_core.eval.table import format_table, summarise
+
+RULE_HIT = pl.Struct(
+    {
+        "rule": pl.String,
+        "start_tick": pl.Int64,
+        "end_tick": pl.Int64,
+        "start_s": pl.Float64,
+        "end_s": pl.Float64,
+        "detail": pl.String,
+    }
+)
+TRIAL_SCHEMA: dict[str, pl.DataType] = {
+    "trial_id": pl.String,
+    "variant": pl.String,
+    "friction": pl.String,
+    "seed": pl.Int64,
+    "success": pl.Boolean,
+    "wipe_completion": pl.Float64,  # % from the start/end board images; null if undefined
+    "ambiguity": pl.Boolean,  # null: unassigned
+    "stall": pl.Boolean,
+    "end_reason": pl.String,  # completed / stall / time_limit / diverged / terminated
+    "failure_reason": pl.String,  # null on success
+    "duration_s": pl.Float64,  # simulated
+    "ticks": pl.Int64,
+    "wall_s": pl.Float64,
+    "phase_sequence": pl.List(pl.Int64),  # oracle phases, run-length encoded
+    "reworks": pl.Int64,
+    "final_dirt": pl.Float64,
+    "state_wipe_completion": pl.Float64,  # % from the simulator's dirt mask, for cross-checking
+    "stall_start_s": pl.Float64,
+    "stall_detail": pl.String,
+    "rule_hits": pl.List(RULE_HIT),
+    "pending_checks": pl.List(pl.String),
+    "ambiguity_source": pl.String,
+    "recording": pl.String,  # relative to the output directory
+    "board_start": pl.String,
+    "board_end": pl.String,
+    "friction_draw": pl.String,  # JSON
+    "checkpoint": pl.String,
+}
+TRIALS = "trials.parquet"
+
+
+def trials_frame(rows: list[dict]) -> pl.DataFrame:
+    return pl.DataFrame(rows, schema=TRIAL_SCHEMA)
+
+
+def write_tables(trials: pl.DataFrame, out_dir: Path) -> dict[str, Path]:
+    """table.md, summary.parquet and wiping.png from a trials table (any verdict source)."""
+    out_dir = Path(out_dir)
+    summary = summarise(trials)
+    paths = {
+        "table": out_dir / "table.md",
+        "summary": out_dir / "summary.parquet",
+        "figure": out_dir / "wiping.png",
+    }
+    paths["table"].write_text(format_table(summary))
+    summary.write_parquet(paths["summary"])
+    wiping_figure(trials, out_dir, paths["figure"])
+    return paths
+
+
+def write_outputs(rows: list[dict], out_dir: Path, config: EvalConfig, command: str) -> dict[str, Path]:
+    """Everything `tract eval` writes once the trials have run."""
+    out_dir = Path(out_dir)
+    trials = trials_frame(rows)
+    trials.write_parquet(out_dir / TRIALS)
+    (out_dir / "protocol.json").write_text(
+        json.dumps({"command": command, "config": asdict(config)}, indent=2)
+    )
+    return {"trials": out_dir / TRIALS, **write_tables(trials, out_dir)}

@@ -1,0 +1,66 @@
+"""The evaluation protocol: which trials run, and the criteria every variant is held to.
+
+Trial i of a condition uses episode seed S + i for every variant, so all variants meet the same
+tool and holder placement, marker pattern and friction draw (``WipeEnv.reset`` draws all of them
+from the seed), the same time limit and the same stall criterion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from tract_core.errors import UsageError
+from tract_core.eval.reviewer import ReviewConfig
+from tract_core.eval.sequence import SuccessConfig
+from tract_core.eval.stall import StallConfig
+from tract_core.runtime import VARIANTS
+from tract_core.sim.friction import CONDITIONS
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    time_limit_s: float = 60.0  # 2.2x the scripted expert's ~27 s episode
+    stall: StallConfig = field(default_factory=StallConfig)
+    success: SuccessConfig = field(default_factory=SuccessConfig)
+    review: ReviewConfig = field(default_factory=ReviewConfig)
+    record: bool = True  # one .rrd per trial
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    variant: str
+    friction: str
+    seed: int
+
+    @property
+    def trial_id(self) -> str:
+        return f"{self.variant}_{self.friction}_{self.seed:04d}"
+
+
+def parse_variants(text: str) -> list[str]:
+    """``"A0,TF"`` -> ["A0", "TF"]; T_P-style spellings are accepted."""
+    names = [v.strip().upper().replace("_", "") for v in text.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        raise UsageError(f"unknown variant(s) {unknown or text!r}; choose from {','.join(VARIANTS)}")
+    if len(set(names)) != len(names):
+        raise UsageError(f"variant listed twice in {text!r}")
+    return names
+
+
+def parse_friction(text: str) -> list[str]:
+    """``nominal``, ``perturbed`` or ``both``."""
+    if text == "both":
+        return list(CONDITIONS)
+    if text not in CONDITIONS:
+        raise UsageError(f"--friction must be nominal, perturbed or both, got {text!r}")
+    return [text]
+
+
+def trial_specs(variants: list[str], frictions: list[str], trials: int, seed: int) -> list[TrialSpec]:
+    """Every (condition, seed, variant) once, seeds S..S+trials-1, variants interleaved seed by seed."""
+    if trials < 1:
+        raise UsageError(f"--trials must be at least 1, got {trials}")
+    if seed < 0:
+        raise UsageError(f"--seed must be non-negative, got {seed}")
+    return [TrialSpec(v, f, seed + i) for f in frictions for i in range(trials) for v in variants]

@@ -1,0 +1,124 @@
+"""One closed-loop trial: run the control loop to its end, record it, and score it.
+
+A trial ends at the first of: the environment reports the tool returned (``completed``), the stall
+criterion fires (``stall``), the loop stops on the time limit (``time_limit``, the env's truncation)
+or on divergence (``diverged``). Scores are computed afterwards from the TickRecords:
+full-sequence success (:mod:`tract_core.eval.sequence`), wipe completion from the start and end
+top-down board images (:func:`tract_core.wipe_metric.wipe_completion`), stall, and the automated
+reviewer's phase-ambiguity verdict with its rule hits (:mod:`tract_core.eval.reviewer`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+
+from tract_core.eval.protocol import EvalConfig, TrialSpec
+from tract_core.eval.reviewer import review
+from tract_core.eval.sequence import COMPLETED, judge_sequence
+from tract_core.eval.stall import StallDetector
+from tract_core.eval.trajectory import Trajectory
+from tract_core.rerun_log import RecorderConfig, RunRecorder
+from tract_core.runtime import ControlLoop
+from tract_core.telemetry import TickRecord
+from tract_core.wipe_metric import wipe_completion
+
+RECORDINGS = "recordings"
+BOARDS = "boards"
+
+
+def run_trial(
+    loop: ControlLoop, spec: TrialSpec, config: EvalConfig, out_dir: Path, checkpoint: str = ""
+) -> dict:
+    """Run ``spec`` on ``loop`` (whose variant must be ``spec.variant``); returns its trials.parquet row."""
+    if loop.variant.name != spec.variant:
+        raise ValueError(f"loop runs {loop.variant.name}, trial asks for {spec.variant}")
+    wall0 = time.perf_counter()
+    env = loop.env
+    loop.reset(seed=spec.seed, friction=spec.friction)
+    friction = dict(loop.info["friction"])
+    start_board = env.render_board()
+    rrd = Path(RECORDINGS) / f"{spec.trial_id}.rrd"
+    recorder = None
+    if config.record:
+        cams = tuple(loop.obs["pixels"])
+        recorder = RunRecorder(out_dir / rrd, RecorderConfig(cameras=cams, horizon=loop.policy.horizon))
+    stall = StallDetector(replace(config.stall, tick_hz=env.config.tick_hz))
+    records: list[TickRecord] = []
+    end_reason, stall_at, end_board = None, None, start_board
+    try:
+        while end_reason is None:
+            rec = loop.tick()
+            stall_at = stall.update(rec)
+            if stall_at is not None:
+                rec.events.append(f"stall: {stall_at.detail}")
+            if loop.done:
+                end_reason = loop.done_reason
+            elif stall_at is not None:
+                end_reason = "stall"
+            elif loop.info.get("tool_returned", False):
+                end_reason = COMPLETED
+            board = None
+            if end_reason is not None:
+                board = end_board = env.render_board()
+            elif recorder is not None and recorder.board_due(rec.tick):
+                board = env.render_board()
+            if recorder is not None:
+                recorder.log(rec, board=board)
+            records.append(replace(rec, images={}))  # the frames are the env's buffers
+        if recorder is not None:
+            recorder.event(f"trial ended: {end_reason}", level="INFO" if end_reason == COMPLETED else "WARN")
+    finally:
+        if recorder is not None:
+            recorder.close()
+
+    if end_reason != "stall":
+        stall_at = None  # it fired on the tick the loop stopped for another reason
+    traj = Trajectory.from_records(records)
+    verdict = judge_sequence(traj, end_reason, config.success)
+    rv = review(traj, config.success.max_dirt, config.review)
+    boards = {}
+    for name, img in (("start", start_board), ("end", end_board)):
+        rel = Path(BOARDS) / f"{spec.trial_id}_{name}.png"
+        (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(out_dir / rel), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        boards[name] = str(rel)
+    try:
+        wipe = wipe_completion(start_board, end_board)
+    except ValueError:  # no marker in the start image: undefined, never invented
+        wipe = None
+    return {
+        "trial_id": spec.trial_id,
+        "variant": spec.variant,
+        "friction": spec.friction,
+        "seed": spec.seed,
+        "success": verdict.success,
+        "wipe_completion": wipe,
+        "ambiguity": rv.verdict,
+        "stall": end_reason == "stall",
+        "end_reason": end_reason,
+        "failure_reason": verdict.failure,
+        "duration_s": float(traj.time_s[-1] + 1.0 / env.config.tick_hz),
+        "ticks": len(traj),
+        "wall_s": time.perf_counter() - wall0,
+        "phase_sequence": list(verdict.phases),
+        "reworks": verdict.reworks,
+        "final_dirt": float(traj.dirt[-1]),
+        "state_wipe_completion": float(100.0 * (1.0 - traj.dirt[-1])),
+        "stall_start_s": None
+        if stall_at is None
+        else float(traj.time_s[traj.tick == stall_at.start_tick][0]),
+        "stall_detail": None if stall_at is None else stall_at.detail,
+        "rule_hits": [h.to_dict() for h in rv.hits],
+        "pending_checks": list(rv.pending),
+        "ambiguity_source": "reviewer",
+        "recording": str(rrd) if recorder is not None else None,
+        "board_start": boards["start"],
+        "board_end": boards["end"],
+        "friction_draw": json.dumps(friction),
+        "checkpoint": checkpoint,
+    }
