@@ -1,0 +1,164 @@
+import json
+from itertools import pairwise
+
+import numpy as np
+import pytest
+from conftest import assert_every_term_decreases, read_metrics, run_cli, train_argv
+from safetensors.numpy import load_file
+
+from tract_core.manager import PhaseManagerConfig
+from tract_core.policy.checkpoint import load_checkpoint
+from tract_core.task_graph import WIPING_GRAPH
+from tract_core.train import pipeline
+from tract_core.train.calibrate import replay
+from tract_core.train.config import TrainConfig
+from tract_core.train.windows import WindowDataset
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_dataset, tiny_configs, tmp_path_factory):
+    """One trained tiny checkpoint per arch (seed 0); tract's is the reference of the other tests."""
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for arch in ("act", "act_phase", "flat", "tract"):
+        out[arch] = root / arch
+        assert run_cli(train_argv(tiny_dataset, arch, out[arch], tiny_configs)) == 0
+    return out
+
+
+def _weights(out):
+    return load_file(str(out / "model.safetensors"))
+
+
+@pytest.mark.parametrize("arch", ["act", "act_phase", "flat", "tract"])
+def test_every_loss_term_decreases(runs, arch):
+    assert_every_term_decreases(read_metrics(runs[arch]), arch)
+
+
+def test_outputs_and_fitted_parameters(runs, tiny_dataset):
+    for arch, out in runs.items():
+        assert (
+            (out / "command.txt").read_text().startswith(f"tract train --data {tiny_dataset} --arch {arch}")
+        )
+        _, cfg, extra = load_checkpoint(out)
+        assert cfg.arch == arch and cfg.norm is not None and cfg.safety_box is not None
+        assert extra["command"] == (out / "command.txt").read_text().strip()
+        assert ("manager" in extra) == (arch != "act")
+        assert ("integrator" in extra) == (arch in ("flat", "tract"))
+        if arch != "act":
+            PhaseManagerConfig.from_dict(extra["manager"])
+            assert extra["calibration"]["score"]["illegal"] == 0
+
+
+def test_gate_curriculum_goes_from_oracle_to_predicted(runs):
+    logs = [r for r in read_metrics(runs["tract"]) if r["split"] == "train"]
+    n0 = [r for r in logs if r["stage"] == "N0"]
+    mix = [r["gate_mix"] for r in n0]
+    assert mix[0] == 0.0 and mix[-1] == 1.0 and all(b >= a for a, b in pairwise(mix))
+    assert all(r["gate_mix"] == 1.0 for r in logs if r["stage"] in ("N1", "N2", "N3"))
+
+
+def test_nominal_frozen_while_manager_heads_are_fitted(runs):
+    stages = runs["tract"] / "stages"
+    before = load_file(str(stages / "N3" / "weights.safetensors"))
+    after = load_file(str(stages / "manager" / "weights.safetensors"))
+    manager_keys = {k for k in after if k.startswith("phase_heads.")}
+    assert manager_keys
+    for k, v in after.items():
+        if k in manager_keys:
+            continue
+        np.testing.assert_array_equal(v, before[k], err_msg=k)
+    assert any(not np.array_equal(after[k], before[k]) for k in manager_keys)
+    # and the Manager heads were not touched by the nominal stages
+    n0 = load_file(str(stages / "N0" / "weights.safetensors"))
+    for k in manager_keys:
+        np.testing.assert_array_equal(n0[k], before[k], err_msg=k)
+
+
+def test_optimizers_never_mix_parameter_sets(runs):
+    import torch
+
+    model, _, _ = load_checkpoint(runs["tract"])
+    for stage in ("N0", "manager"):
+        opt = torch.optim.AdamW(pipeline.stage_parameters(model, stage))
+        pipeline.check_optimizer(opt, model, stage)
+    mixed = torch.optim.AdamW(model.nominal_parameters()[:2] + model.manager_parameters()[:1])
+    for stage in ("N0", "manager"):
+        with pytest.raises(RuntimeError, match="outside its own set"):
+            pipeline.check_optimizer(mixed, model, stage)
+
+
+def test_calibrated_manager_is_legal_on_the_replay(runs, tiny_dataset):
+    from tract_core.train.loading import load_demonstrations
+
+    model, _, extra = load_checkpoint(runs["tract"])
+    run = json.loads((runs["tract"] / "run.json").read_text())
+    cfg = TrainConfig.from_dict(run["train"])
+    data: WindowDataset = load_demonstrations(tiny_dataset, cfg.window, progress=False)
+    evidence = pipeline.collect_evidence(model, data, chunk=50, device=torch_cpu())
+    manager = PhaseManagerConfig.from_dict(extra["manager"])
+    for ev in evidence:
+        acc, illegal = replay(ev, WIPING_GRAPH, manager)
+        assert illegal == 0 and WIPING_GRAPH.is_legal_sequence([WIPING_GRAPH.initial, *map(int, acc)])
+    assert extra["calibration"]["score"]["episodes"] == 2
+
+
+def torch_cpu():
+    import torch
+
+    return torch.device("cpu")
+
+
+def test_same_seed_same_weights_other_seed_differs(runs, tiny_dataset, tiny_configs, tmp_path):
+    ref = _weights(runs["act"])
+    assert run_cli(train_argv(tiny_dataset, "act", tmp_path / "again", tiny_configs)) == 0
+    again = _weights(tmp_path / "again")
+    assert ref.keys() == again.keys()
+    for k in ref:
+        np.testing.assert_array_equal(ref[k], again[k], err_msg=k)
+    assert run_cli(train_argv(tiny_dataset, "act", tmp_path / "seed1", tiny_configs, seed=1)) == 0
+    other = _weights(tmp_path / "seed1")
+    assert any(not np.array_equal(ref[k], other[k]) for k in ref)
+
+
+def test_killed_run_resumes_to_the_same_weights(runs, tiny_dataset, tiny_configs, tmp_path, monkeypatch):
+    out = tmp_path / "resumed"
+    argv = train_argv(tiny_dataset, "tract", out, tiny_configs)
+    real_save = pipeline.save_stage_state
+
+    def save_then_die(sdir, model, optimizer, step, done):
+        real_save(sdir, model, optimizer, step, done)
+        if sdir.name == "N2" and not done:
+            raise KeyboardInterrupt  # killed right after N2's first mid-stage checkpoint
+
+    monkeypatch.setattr(pipeline, "save_stage_state", save_then_die)
+    assert run_cli(argv) == 130
+    assert not (out / "model.safetensors").exists()
+    monkeypatch.setattr(pipeline, "save_stage_state", real_save)
+    assert run_cli(argv) == 0
+    ref, got = _weights(runs["tract"]), _weights(out)
+    for k in ref:
+        np.testing.assert_array_equal(ref[k], got[k], err_msg=k)
+    summary = json.loads((out / "stages" / "N2" / "summary.json").read_text())
+    assert summary["resumed_at"] == 6
+    steps = [(r["stage"], r["step"]) for r in read_metrics(out)]
+    assert steps == [(r["stage"], r["step"]) for r in read_metrics(runs["tract"])]  # no duplicates
+    # a finished run is left alone
+    stamp = (out / "model.safetensors").stat().st_mtime_ns
+    assert run_cli(argv) == 0 and (out / "model.safetensors").stat().st_mtime_ns == stamp
+
+
+def test_bad_input_is_one_line(tiny_dataset, tiny_configs, tmp_path, capsys):
+    assert run_cli(train_argv(tmp_path / "nope", "tract", tmp_path / "o1", tiny_configs)) == 2
+    assert run_cli(train_argv(tiny_dataset, "diffusion", tmp_path / "o2", tiny_configs)) == 2
+    (tmp_path / "o3").mkdir()
+    (tmp_path / "o3" / "junk.txt").write_text("x")
+    assert run_cli(train_argv(tiny_dataset, "act", tmp_path / "o3", tiny_configs)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("tract train: error: ") for line in err)
+    assert "does not exist" in err[0] and "unknown arch" in err[1] and "not a tract training run" in err[2]
+
+
+def test_a_different_run_in_the_same_out_is_refused(runs, tiny_dataset, tiny_configs, capsys):
+    assert run_cli(train_argv(tiny_dataset, "tract", runs["tract"], tiny_configs, seed=5)) == 2
+    assert "different training run" in capsys.readouterr().err

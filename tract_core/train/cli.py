@@ -1,0 +1,172 @@
+"""`tract train`: the staged curriculum on a LeRobot dataset, resumable, deterministic, torchrun-ready.
+
+    tract train --data DIR --arch {act,act_phase,flat,tract} --out DIR
+                [--device auto|cpu|cuda] [--seed S] [--steps-scale F]
+                [--policy-config JSON] [--train-config JSON]
+
+OUT receives ``model.safetensors`` + ``config.json`` (policy hyperparameters, normalisation stats,
+fitted Manager and integrator parameters under ``extra``), ``command.txt``, ``metrics.jsonl`` and
+``stages/`` (per-stage training state). Re-running the same command resumes from the last
+checkpoint; a finished run is left as it is. Under ``torchrun`` (WORLD_SIZE > 1) every rank trains
+on its shard of each global batch and rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tract_core.errors import UsageError
+from tract_core.policy.checkpoint import save_checkpoint
+from tract_core.policy.config import ARCHS, PolicyConfig
+from tract_core.policy.model import build_model
+from tract_core.policy.norm import fit_safety_box
+from tract_core.train.config import TrainConfig, default_train_config, override
+from tract_core.train.distributed import DistContext, barrier, init_distributed, shutdown
+from tract_core.train.loading import load_demonstrations
+from tract_core.train.pipeline import MetricsLog, RunContext, run_pipeline
+
+RUN_FILE = "run.json"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, type=Path, help="LeRobot v3.0 dataset (tract demos)")
+    parser.add_argument("--arch", required=True, help=f"one of {', '.join(ARCHS)}")
+    parser.add_argument("--out", required=True, type=Path, help="checkpoint directory (resumed if it exists)")
+    parser.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps-scale", type=float, default=1.0, help="multiplies every stage's steps")
+    parser.add_argument("--policy-config", type=Path, help="JSON file of PolicyConfig field overrides")
+    parser.add_argument(
+        "--train-config", type=Path, help='JSON file of TrainConfig overrides; "stages" merge by name'
+    )
+    parser.add_argument(
+        "--threads", type=int, default=0, help="CPU threads of PyTorch (0: its default; 1 wins on a busy box)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _read_json(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    if not path.is_file():
+        raise UsageError(f"config file {path} does not exist")
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{path} is not valid JSON: {exc}") from exc
+    if not isinstance(d, dict):
+        raise UsageError(f"{path} must hold a JSON object")
+    return d
+
+
+def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig) -> dict:
+    """What makes two invocations the same run (JSON-normalised, so it compares with run.json)."""
+    identity = {
+        "arch": args.arch,
+        "data": str(args.data.resolve()),
+        "seed": args.seed,
+        "steps_scale": args.steps_scale,
+        "policy": policy.to_dict(),
+        "train": train.to_dict(),
+    }
+    return json.loads(json.dumps(identity))
+
+
+def _check_out(out: Path, identity: dict) -> bool:
+    """True when OUT already holds this run finished; refuses OUT holding anything else."""
+    run_file = out / RUN_FILE
+    if run_file.is_file():
+        recorded = json.loads(run_file.read_text())
+        diff = sorted(k for k in identity if recorded.get(k) != identity[k])
+        if diff:
+            raise UsageError(
+                f"{out} holds a different training run ({', '.join(diff)} differ); use a new --out"
+            )
+        return bool(recorded.get("finished"))
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"{out} exists and is not a tract training run; use a new --out")
+    return False
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.arch not in ARCHS:
+        raise UsageError(f"unknown arch {args.arch!r}; choose one of {', '.join(ARCHS)}")
+    if not args.steps_scale > 0:
+        raise UsageError("--steps-scale must be positive")
+    if not args.data.exists():
+        raise UsageError(f"dataset {args.data} does not exist")
+    if args.threads < 0:
+        raise UsageError("--threads must be >= 0")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        train_cfg = override(
+            default_train_config(args.arch, args.seed, args.steps_scale), _read_json(args.train_config)
+        )
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"bad --train-config: {exc}") from exc
+    dist = init_distributed(args.device)
+    try:
+        return _train(args, train_cfg, dist)
+    finally:
+        shutdown(dist)
+
+
+def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) -> int:
+    progress = not args.no_progress and dist.main
+    data = load_demonstrations(args.data, train_cfg.window, progress=progress)
+    image_size = int(data.episodes[0].images.shape[-1])
+    try:
+        policy_cfg = PolicyConfig.from_dict(
+            {
+                "arch": args.arch,
+                "horizon": train_cfg.window.horizon,
+                "exec_len": train_cfg.window.history,
+                "cameras": train_cfg.window.cameras,
+                "image_size": image_size,
+                **_read_json(args.policy_config),
+                "norm": data.stats.to_dict(),
+                "safety_box": fit_safety_box(np.concatenate([e.raw_action for e in data.episodes])),
+            }
+        )
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"bad policy configuration: {exc}") from exc
+    if (policy_cfg.horizon, policy_cfg.exec_len) != (train_cfg.window.horizon, train_cfg.window.history):
+        raise UsageError("set horizon / exec_len through --train-config's window, not --policy-config")
+
+    out: Path = args.out
+    identity = _identity(args, policy_cfg, train_cfg)
+    finished = _check_out(out, identity)
+    barrier(dist)
+    if finished:
+        if dist.main:
+            print(f"tract train: {out} is already trained", file=sys.stderr)
+        return 0
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / RUN_FILE).write_text(json.dumps({**identity, "finished": False}, indent=2))
+    barrier(dist)
+
+    torch.manual_seed(args.seed)
+    model = build_model(policy_cfg).to(dist.device)
+    ctx = RunContext(
+        out=out, dist=dist, metrics=MetricsLog(out / "metrics.jsonl", dist.main), progress=progress
+    )
+    extra = run_pipeline(model, data, train_cfg, ctx)
+    if dist.main:
+        command = shlex.join(["tract", *sys.argv[1:]])
+        if dist.world > 1:
+            command = f"torchrun --nproc_per_node {dist.world} -m tract_core.cli {shlex.join(sys.argv[1:])}"
+        extra["command"] = command
+        save_checkpoint(out, model, policy_cfg, extra)
+        (out / "command.txt").write_text(command + "\n")
+        (out / RUN_FILE).write_text(json.dumps({**identity, "finished": True}, indent=2))
+    barrier(dist)
+    return 0

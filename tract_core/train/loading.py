@@ -1,0 +1,41 @@
+"""Demonstrations from a LeRobot v3.0 dataset into the training cache, on the 30 Hz grid."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tract_core.data.lerobot import LeRobotDataset
+from tract_core.errors import UsageError
+from tract_core.train.stats import NormStats, compute_stats, load_dataset_stats
+from tract_core.train.timegrid import to_deployment_grid
+from tract_core.train.windows import WindowConfig, WindowDataset
+
+
+def dataset_stats(ds: LeRobotDataset) -> NormStats:
+    """``meta/stats.json`` when it holds state and action statistics, else computed from the frames."""
+    stats = load_dataset_stats(ds.root)
+    if stats is not None:
+        return stats
+    frames = ds.frames
+    return compute_stats(
+        np.stack(frames["observation.state"].to_numpy()), np.stack(frames["action"].to_numpy())
+    )
+
+
+def load_demonstrations(root: str | Path, cfg: WindowConfig, progress: bool = True) -> WindowDataset:
+    """Decode every episode once (uint8 in memory), resample it to 30 Hz and cut its windows."""
+    root = Path(root)
+    if not root.exists():
+        raise UsageError(f"dataset {root} does not exist")
+    ds = LeRobotDataset(root)
+    if len(ds) == 0:
+        raise UsageError(f"dataset {root} holds no episodes")
+    missing = set(cfg.cameras) - set(ds.cameras)
+    if missing:
+        raise UsageError(f"dataset {root} lacks camera(s) {sorted(missing)}; it has {ds.cameras}")
+    stats = dataset_stats(ds)
+    episodes = (to_deployment_grid(e, float(ds.fps)) for e in ds)
+    return WindowDataset(tqdm(episodes, total=len(ds), desc="load", disable=not progress), stats, cfg)

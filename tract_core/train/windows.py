@@ -1,0 +1,192 @@
+"""Training samples cut from episodes on the 30 Hz deployment grid (the batch of docs/training.md).
+
+A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
+
+- the observation (both views, normalised 13-D state) and the strictly past executed commands
+  h_exec = a_{t-K..t-1} (the recorded actions: in a demonstration what was commanded is what was
+  executed), oldest first, with a mask for ticks before the episode start — a_t itself is never in
+  h_exec (Eq. 1: a^exec_{<t});
+- the expert chunk a*_{t..t+H-1}, its padding mask past the episode end, the route labels
+  c_{t+j} (-1 on padding) and the hard boundary target k*_t of Eq. 5 (tract_core.routing);
+- the Manager targets. The accepted phase lags the label after a boundary (debounce), so
+  c_{t-1} is sampled as the label delayed by d ~ U{0..lag_max} ticks: prev_t = c_{t-1-d}. Then the
+  advance target is 1 where the label already is n(prev_t), the rework target 1 where it is in
+  R(prev_t) (Eq. 4).
+
+The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
+command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
+Everything except the lag draw is precomputed once per episode; images stay uint8 in memory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tract_core.data.episode import Episode
+from tract_core.routing import hard_boundary_target
+from tract_core.spaces import ACTION_DIM
+from tract_core.task_graph import WIPING_GRAPH, TaskGraph
+from tract_core.train.stats import NormStats
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    horizon: int = 30  # H
+    history: int = 10  # K
+    lag_max: int = 4  # largest sampled lag of the accepted phase behind the label, ticks
+    cameras: tuple[str, ...] = ("external", "wrist")
+
+
+@dataclass
+class _EpisodeArrays:
+    images: np.ndarray  # uint8 [T, V, 3, h, w]
+    raw_action: np.ndarray  # [T, 7] in environment units (integrator fitting, safety box)
+    state: np.ndarray  # [T, 13] normalised
+    action: np.ndarray  # [T, 7] normalised
+    phase: np.ndarray  # [T]
+    lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
+    fut_idx: np.ndarray  # [T, H] clipped indices of t+j
+    pad: np.ndarray  # [T, H] t+j past the end
+    route: np.ndarray  # [T, H] c_{t+j}, -1 on padding
+    k_star: np.ndarray  # [T]
+    hist_idx: np.ndarray  # [T, K] indices t-K..t-1, clipped at 0
+    hist_mask: np.ndarray  # [T, K] index >= 0
+
+
+def exec_history_indices(T: int, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices t-K..t-1 (oldest first) of the strictly past commands of each tick, and their mask."""
+    idx = np.arange(T)[:, None] - K + np.arange(K)[None, :]
+    return np.maximum(idx, 0), idx >= 0
+
+
+def phase_tables(graph: TaskGraph) -> tuple[np.ndarray, np.ndarray]:
+    """succ[c] = n(c) (-1 when terminal) and rework[c, c'] = c' ∈ R(c)."""
+    P = graph.num_phases
+    succ = np.array([-1 if graph.is_terminal(c) else graph.successor(c) for c in range(P)])
+    rework = np.zeros((P, P), dtype=bool)
+    for c in range(P):
+        rework[c, list(graph.rework[c])] = True
+    return succ, rework
+
+
+class WindowDataset:
+    """All windows of 30 Hz episodes; ``batch`` assembles the model's batch dict.
+
+    ``episodes`` may be a generator: each episode is converted and dropped, so only the cache (not
+    the decoded episodes as well) has to fit in memory.
+    """
+
+    def __init__(
+        self,
+        episodes: Iterable[Episode],
+        stats: NormStats,
+        cfg: WindowConfig = WindowConfig(),
+        graph: TaskGraph = WIPING_GRAPH,
+    ) -> None:
+        self.cfg, self.graph, self.stats = cfg, graph, stats
+        self._succ, self._rework = phase_tables(graph)
+        self.episodes = [self._arrays(e) for e in episodes]
+        if not self.episodes:
+            raise ValueError("no episodes")
+        self.lengths = np.array([len(e.phase) for e in self.episodes])
+
+    def _arrays(self, ep: Episode) -> _EpisodeArrays:
+        H, K, T = self.cfg.horizon, self.cfg.history, len(ep)
+        missing = [c for c in self.cfg.cameras if c not in ep.images]
+        if missing:
+            raise ValueError(f"episode lacks camera(s) {missing}")
+        images = np.stack([ep.images[c] for c in self.cfg.cameras], axis=1).transpose(0, 1, 4, 2, 3)
+        state = self.stats.norm_state(ep.state)
+        action = self.stats.norm_action(ep.action)
+        prev_cmd = np.concatenate([np.zeros((1, ACTION_DIM), np.float32), action[:-1]])
+        raw = np.arange(T)[:, None] + np.arange(H)[None, :]
+        pad = raw >= T
+        fut_idx = np.minimum(raw, T - 1)
+        phase = ep.phase.astype(np.int64)
+        route = np.where(pad, -1, phase[fut_idx])
+        k_star = hard_boundary_target(
+            torch.from_numpy(route), torch.from_numpy(phase), torch.from_numpy(~pad), self.graph
+        ).numpy()
+        hist_idx, hist_mask = exec_history_indices(T, K)
+        return _EpisodeArrays(
+            images=np.ascontiguousarray(images),
+            raw_action=ep.action.astype(np.float32),
+            state=state,
+            action=action,
+            phase=phase,
+            lowdim=np.concatenate([state, prev_cmd], axis=1),
+            fut_idx=fut_idx,
+            pad=pad,
+            route=route,
+            k_star=k_star.astype(np.int64),
+            hist_idx=hist_idx,
+            hist_mask=hist_mask,
+        )
+
+    def anchors(self, seq_len: int) -> np.ndarray:
+        """Every (episode, t0) whose L ticks fit inside the episode: int64 [N, 2]."""
+        rows = [
+            np.stack([np.full(n - seq_len + 1, e), np.arange(n - seq_len + 1)], axis=1)
+            for e, n in enumerate(self.lengths)
+            if n >= seq_len
+        ]
+        if not rows:
+            raise ValueError(f"no episode has {seq_len} ticks")
+        return np.concatenate(rows).astype(np.int64)
+
+    def batch(self, anchors: np.ndarray, seq_len: int, lags: np.ndarray) -> dict[str, torch.Tensor]:
+        """The batch for ``anchors`` [B, 2] with accepted-phase lags ``lags`` [B] (0 = no lag)."""
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in _SEQ_KEYS}
+        prefixes = []
+        for (e, t0), d in zip(anchors, lags, strict=True):
+            a = self.episodes[e]
+            ticks = np.arange(t0, t0 + seq_len)
+            prev = a.phase[np.maximum(ticks - 1 - d, 0)]
+            parts["images"].append(a.images[ticks])
+            parts["state"].append(a.state[ticks])
+            parts["exec_hist"].append(a.action[a.hist_idx[ticks]])
+            parts["exec_mask"].append(a.hist_mask[ticks])
+            parts["phase"].append(a.phase[ticks])
+            parts["prev_phase"].append(prev)
+            parts["actions"].append(a.action[a.fut_idx[ticks]])
+            parts["action_pad"].append(a.pad[ticks])
+            parts["route_labels"].append(a.route[ticks])
+            parts["k_star"].append(a.k_star[ticks])
+            parts["advance"].append((a.phase[ticks] == self._succ[prev]).astype(np.float32))
+            parts["rework"].append(self._rework[prev, a.phase[ticks]].astype(np.float32))
+            prefixes.append(a.lowdim[: t0 + seq_len])
+        out = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
+        lens = np.array([len(p) for p in prefixes])
+        ep_lowdim = np.zeros((len(prefixes), lens.max(), prefixes[0].shape[1]), np.float32)
+        for i, p in enumerate(prefixes):
+            ep_lowdim[i, : len(p)] = p
+        out["ep_lowdim"] = torch.from_numpy(ep_lowdim)
+        out["ep_len"] = torch.from_numpy(lens.astype(np.int64))
+        return out
+
+    def episode_chunks(self, e: int, chunk: int) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
+        """Episode ``e`` as consecutive unlagged one-sample batches of at most ``chunk`` ticks."""
+        T = int(self.lengths[e])
+        for t0 in range(0, T, chunk):
+            L = min(chunk, T - t0)
+            yield t0, self.batch(np.array([[e, t0]]), L, np.zeros(1, np.int64))
+
+
+_SEQ_KEYS = (
+    "images",
+    "state",
+    "exec_hist",
+    "exec_mask",
+    "phase",
+    "prev_phase",
+    "actions",
+    "action_pad",
+    "route_labels",
+    "k_star",
+    "advance",
+    "rework",
+)
