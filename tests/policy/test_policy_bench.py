@@ -1,0 +1,23 @@
+"""`tract bench policy` runs end to end and reports every arch (slow: full-size models)."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from tract_core.policy.bench import bench_policy
+from tract_core.policy.config import ARCHS
+from tract_core.policy.losses import ARCH_STAGES
+
+
+@pytest.mark.slow
+def test_bench_policy_reports_latency_throughput_and_sizes() -> None:
+    out = bench_policy(argparse.Namespace(repeats=1, seed=0, image_size=64))
+    assert set(out["archs"]) == set(ARCHS)
+    for arch, row in out["archs"].items():
+        for key in ("tick_wall_ms", "tick_cpu_ms"):
+            assert 0 < row[key]["p50"] <= row[key]["p99"]
+        assert set(row["train_samples_per_s"]) == set(ARCH_STAGES[arch])
+        assert all(v > 0 for v in row["train_samples_per_s"].values())
+        assert (row["parameters"]["manager"] > 0) == (arch != "act")

@@ -1,0 +1,112 @@
+"""`tract bench policy`: batch-1 control-tick latency and training throughput of every arch.
+
+A tick is what the control loop asks of the policy once per 30 Hz tick: ``observe`` (encode both
+views, advance h_ep, phase evidence) then ``generate`` (decode the chunk), through TractPolicy on
+the default-sized models. Latency does not depend on the weights, so freshly initialised models
+are timed. Archs are timed round-robin, so that load from other processes on a shared machine
+falls on all of them alike; wall time and this thread's CPU time are both reported (the latter is
+what the tick costs when it has a core to itself). Training throughput is full
+forward/backward/AdamW steps on toy windows cut by the trainer's window builder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import torch
+
+from tract_core.policy.config import ARCHS, PolicyConfig
+from tract_core.policy.losses import ARCH_STAGES, StageSpec
+from tract_core.policy.model import build_model
+from tract_core.policy.runtime_policy import CPU_THREADS, TractPolicy
+from tract_core.policy.synthetic import draw_batch, synthetic_dataset
+
+TICKS = 300
+WARMUP = 30
+TRAIN_BATCH = 32  # ticks per step: 32 windows of 1 tick (N0, manager) or 8 windows of 4 (N1-N3)
+TRAIN_SEQ = 4
+TRAIN_STEPS = 4
+TRAIN_THREADS = 1  # as `tract train --threads 1`: two threads contend badly on a shared 2-core box
+
+
+def _percentiles(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
+
+
+def _latency(policies: dict[str, TractPolicy], data, repeats: int) -> dict[str, dict]:
+    ep = data.episodes[0]
+    frames = []
+    for t in range(WARMUP + TICKS):
+        i = t % len(ep.phase)
+        views = {
+            c: np.ascontiguousarray(ep.images[i, v].transpose(1, 2, 0))
+            for v, c in enumerate(data.cfg.cameras)
+        }
+        frames.append(({"pixels": views, "agent_pos": np.zeros(13, np.float32)}, int(ep.phase[i])))
+    history = np.zeros((10, 7))
+    wall: dict[str, list[float]] = {a: [] for a in policies}
+    cpu: dict[str, list[float]] = {a: [] for a in policies}
+    for _ in range(repeats):
+        for arch, policy in policies.items():
+            policy.reset()
+            for t, (obs, phase) in enumerate(frames):
+                w0, c0 = time.perf_counter(), time.thread_time()
+                policy.observe(obs, history, phase)
+                policy.generate(phase)
+                if t >= WARMUP:
+                    wall[arch].append((time.perf_counter() - w0) * 1e3)
+                    cpu[arch].append((time.thread_time() - c0) * 1e3)
+    return {a: {"tick_wall_ms": _percentiles(wall[a]), "tick_cpu_ms": _percentiles(cpu[a])} for a in policies}
+
+
+def _train_throughput(arch: str, seed: int, image_size: int) -> dict[str, float]:
+    data, cfg = synthetic_dataset(PolicyConfig(arch=arch, image_size=image_size), episodes=2, seed=seed)
+    model = build_model(cfg).train()
+    rng = np.random.default_rng(seed)
+    out = {}
+    for stage in ARCH_STAGES[arch]:
+        seq = 1 if stage in ("N0", "manager") else TRAIN_SEQ
+        params = model.manager_parameters() if stage == "manager" else model.nominal_parameters()
+        opt = torch.optim.AdamW(params, lr=1e-4)
+        spec = StageSpec.preset(stage, arch, gate_mix=1.0)
+        batch = draw_batch(data, TRAIN_BATCH // seq, seq, rng)
+        elapsed = 0.0
+        for step in range(TRAIN_STEPS + 1):
+            t0 = time.perf_counter()
+            loss = model.compute_losses(batch, spec)["total"]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if step:  # the first step allocates the optimizer state
+                elapsed += time.perf_counter() - t0
+        out[stage] = round(TRAIN_BATCH * TRAIN_STEPS / elapsed, 1)
+    return out
+
+
+def bench_policy(args: argparse.Namespace) -> dict:
+    threads_before = torch.get_num_threads()
+    data, _ = synthetic_dataset(PolicyConfig(image_size=args.image_size), episodes=1, seed=args.seed)
+    torch.manual_seed(args.seed)
+    models = {a: build_model(PolicyConfig(arch=a, image_size=args.image_size)) for a in ARCHS}
+    policies = {a: TractPolicy(m, m.cfg, device="cpu") for a, m in models.items()}
+    result: dict = {
+        "device": "cpu",
+        "load_average_1min": round(os.getloadavg()[0], 2),  # the machine is shared: context for wall times
+        "threads": {"inference": CPU_THREADS, "training": TRAIN_THREADS},
+        "ticks_per_arch": TICKS * args.repeats,
+        "targets_ms": {"p50": 5.0, "p99": 10.0},
+        "archs": _latency(policies, data, args.repeats),
+    }
+    torch.set_num_threads(TRAIN_THREADS)
+    for arch, model in models.items():
+        nominal = sum(p.numel() for p in model.nominal_parameters())
+        manager = sum(p.numel() for p in model.manager_parameters())
+        result["archs"][arch]["parameters"] = {"nominal": nominal, "manager": manager}
+        result["archs"][arch]["train_samples_per_s"] = _train_throughput(arch, args.seed, args.image_size)
+    result["train_samples"] = f"window ticks per second, {TRAIN_BATCH} per step, forward+backward+AdamW"
+    torch.set_num_threads(threads_before)
+    return result
