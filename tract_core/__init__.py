@@ -4,6 +4,7 @@ import os
 
 # MuJoCo picks its OpenGL backend when it is first imported (mink imports it too), and only EGL
 # renders offscreen on these headless machines (docs/task.md). Set it before any import of mujoco.
-os.environ.setdefault("MUJOCO_GL", "egl")
+if not os.environ.get("MUJOCO_GL"):  # unset or empty (as on the CI machines)
+    os.environ["MUJOCO_GL"] = "egl"
 
 __version__ = "0.1.0"

@@ -1,0 +1,93 @@
+"""`tract bench NAME`: benchmarks that print one JSON object.
+
+``BENCHMARKS`` maps a name to ``(module, function, help)``; the function takes the parsed args and
+returns a JSON-able dict. Modules are imported only when their benchmark runs, so a benchmark can
+live next to the code it measures (``policy``, ``eval``, ``serve`` register here the same way).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import statistics
+import time
+
+import numpy as np
+
+from tract_core.errors import UsageError
+
+BENCHMARKS: dict[str, tuple[str, str, str]] = {
+    "sim": (
+        "tract_core.bench",
+        "bench_sim",
+        "physics + control steps/s and real-time factor, without/with cameras",
+    ),
+    "policy": (
+        "tract_core.policy.bench",
+        "bench_policy",
+        "tick latency p50/p99 and training samples/s per arch",
+    ),
+    "eval": ("tract_core.eval.bench", "bench_eval", "eval trials per hour, 6 variants, 2 workers"),
+    "serve": ("app.bench", "bench_serve", "dashboard ticks/s, per-tick scene/plot/rerun cost, click latency"),
+}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "name", choices=sorted(BENCHMARKS), help="; ".join(f"{k}: {v[2]}" for k, v in BENCHMARKS.items())
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (median reported)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--friction", default="nominal", choices=("nominal", "perturbed"))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeats < 1:
+        raise UsageError("--repeats must be >= 1")
+    module, func, _ = BENCHMARKS[args.name]
+    result = getattr(importlib.import_module(module), func)(args)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def bench_sim(args: argparse.Namespace) -> dict:
+    """Replays one scripted episode's actions (reach, grasp, wipe in contact, return) in a fresh env,
+    timing only ``env.step``: physics at 1 kHz + impedance control (+ 60 Hz rendering of both policy
+    views), tick bookkeeping included."""
+    from tract_core.sim.env import EnvConfig, WipeEnv
+    from tract_core.sim.expert import run_expert_episode
+
+    episode = run_expert_episode(args.seed, args.friction, image_size=args.image_size)
+    out: dict = {
+        "episode": {"seed": args.seed, "friction": args.friction, "ticks": len(episode)},
+        "repeats": args.repeats,
+    }
+    for key, render in (("physics_control", False), ("with_cameras_60hz", True)):
+        wall, cpu = [], []
+        for _ in range(args.repeats):
+            env = WipeEnv(EnvConfig(image_size=args.image_size, render=render))
+            env.reset(seed=args.seed, options={"friction": args.friction})
+            t_wall, t_cpu = 0.0, 0.0
+            for action in episode.action:
+                w0, c0 = time.perf_counter(), time.process_time()
+                env.step(action.astype(np.float64))
+                t_wall += time.perf_counter() - w0
+                t_cpu += time.process_time() - c0
+            dt = env.model.opt.timestep
+            steps = round(env.data.time / dt)
+            env.close()
+            wall.append(steps / t_wall)
+            cpu.append(steps / t_cpu)
+        med = statistics.median(wall)
+        out[key] = {
+            "steps_per_s": round(med, 1),
+            "real_time_factor": round(med * dt, 2),
+            "all_steps_per_s": [round(r, 1) for r in wall],
+            # process CPU time: what the sim costs when it has a core to itself (the machine is shared)
+            "cpu_steps_per_s": round(statistics.median(cpu), 1),
+            "cpu_real_time_factor": round(statistics.median(cpu) * dt, 2),
+        }
+    out["with_cameras_60hz"]["image_size"] = args.image_size
+    return out

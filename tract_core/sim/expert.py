@@ -1,0 +1,308 @@
+"""Scripted expert: completes the wiping sequence by commanding the attractor, labelling each tick.
+
+It is privileged (reads the tool pose, the contact force and the dirt mask from the simulator) and
+varies what a human demonstrator would: approach speeds, the stroke plan (columns, spacing,
+overshoot), wiping speed, pressing depth and pauses. Wiping is compliant: the attractor sits
+``press_depth`` below the board top, so the pad presses with F_n ≈ K·depth (10-15 N at
+K = 1000 N/m, plus the tool's weight).
+After each wipe it lifts off and inspects; if more than ``rework_threshold`` of the dirt remains
+it re-wipes the remaining dirt's bounding box (the registered P4 -> P2 edge), at most
+``max_rework`` times, then returns the tool.
+
+Motions are minimum-jerk interpolations s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ between attractor poses, with
+orientation interpolated on SO(3) as R₀ Exp(s Log(R₀ᵀ R₁)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, replace
+
+import numpy as np
+from mink.lie import SO3
+
+from tract_core.data.episode import Episode
+from tract_core.sim.env import EnvConfig, WipeEnv
+from tract_core.spaces import R_REF, rotvec_from_matrix
+from tract_core.task_graph import WIPING_GRAPH, Phase
+from tract_core.wipe_metric import wipe_completion
+
+Pose = tuple[np.ndarray, np.ndarray]  # (position, rotation matrix) of the attractor
+_UP = np.array([0.0, 0.0, 1.0])
+Step = tuple[np.ndarray, Phase]
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    speed: tuple[float, float] = (0.18, 0.28)  # free-space [m/s]
+    approach_speed: tuple[float, float] = (0.05, 0.08)  # final grasp / contact descent [m/s]
+    wipe_speed: tuple[float, float] = (0.08, 0.14)  # [m/s]
+    turn_rate: float = 1.2  # [rad/s]
+    press_depth: tuple[float, float] = (0.010, 0.015)  # attractor below the board top [m]
+    n_columns: tuple[int, int] = (2, 3)  # inclusive; two columns of a 10 cm pad barely cover 20 cm
+    column_jitter: float = 0.008  # [m]
+    overshoot: tuple[float, float] = (0.0, 0.015)  # stroke ends past the dirt region [m]
+    yaw_noise: float = 0.08  # pad yaw on the board [rad]
+    hover: float = 0.06  # pad height above the board before the contact descent [m]
+    inspect_height: tuple[float, float] = (0.07, 0.10)  # [m]
+    inspect_pause: tuple[float, float] = (0.3, 0.6)  # [s]
+    lift: float = 0.12  # tool lift out of the holder [m]
+    pregrasp: float = 0.10  # [m]
+    contact_force: float = 3.0  # [N] contact established
+    rework_threshold: float = 0.03  # dirt fraction that triggers a re-wipe
+    max_rework: int = 2
+    grasp_timeout: float = 1.5  # [s]
+
+
+class ScriptedExpert:
+    """``act(info)`` returns (action, phase) each tick, or None once the sequence is finished."""
+
+    def __init__(self, env: WipeEnv, rng: np.random.Generator, config: ExpertConfig | None = None) -> None:
+        self.env = env
+        self.rng = rng
+        self.config = config or ExpertConfig()
+        self.dt = 1.0 / env.config.tick_hz
+        self.info: dict = {}
+        self.rework_count = 0
+        self.grasp_ok = False
+        self.finished = False
+        self._gripper = 0.0
+        self._pose: Pose = (np.zeros(3), np.eye(3))
+        self._script: Generator[Step, None, None] | None = None
+
+    def act(self, info: dict) -> Step | None:
+        self.info = info
+        if self._script is None:
+            p = info["attractor_pose"]
+            self._pose = (p[:3].copy(), _mat(p[3:]))
+            self._script = self._run()
+        try:
+            return next(self._script)
+        except StopIteration:
+            self.finished = True
+            return None
+
+    # ------------------------------------------------------------------ the sequence
+    def _run(self) -> Generator[Step, None, None]:
+        c, env = self.config, self.env
+        u = self.rng.uniform
+        d, ids = env.data, env.ids
+        # P0: reach the tool (grasp yaw folded into [-π/2, π/2]: the handle is symmetric)
+        tool_yaw = _wrap_half(_yaw_of(d.xmat[ids.tool_body].reshape(3, 3)))
+        R_grasp = _rz(tool_yaw) @ R_REF
+        grasp = d.site_xpos[ids.grasp_site].copy()
+        yield from self._move((grasp + _UP * c.pregrasp, R_grasp), u(*c.speed), Phase.P0)
+        yield from self._move((grasp, R_grasp), u(*c.approach_speed), Phase.P0)
+        yield from self._hold(u(0.15, 0.3), Phase.P0)
+        # P1: grasp and lift
+        self._gripper = 1.0
+        for _ in range(round(c.grasp_timeout / self.dt)):
+            yield self._action(), Phase.P1
+            if self.info["grasped"]:
+                break
+        self.grasp_ok = bool(self.info["grasped"])
+        if not self.grasp_ok:
+            return
+        yield from self._hold(0.15, Phase.P1)
+        yield from self._move((grasp + _UP * c.lift, R_grasp), u(*c.speed), Phase.P1)
+        pad_in_tcp = self._pad_in_tcp()
+        # P2/P3/P4, with re-wipes over what remains
+        region = self._dirt_box(all_dirt=True)
+        while True:
+            yield from self._wipe(region, pad_in_tcp)
+            if self.info["dirt_remaining"] <= c.rework_threshold or self.rework_count >= c.max_rework:
+                break
+            region = self._dirt_box(all_dirt=False)
+            if region is None:
+                break
+            self.rework_count += 1
+        # P5: return the tool, release, retract
+        rest, holder_yaw = env.holder_pose
+        pad_yaw = _yaw_of(env.pad_frame()[1])
+        holder_yaw += np.pi * np.round((pad_yaw - holder_yaw) / np.pi)  # the pad is symmetric under π
+        place = self._tcp_for_pad(rest + _UP * 0.002, _rz(holder_yaw), pad_in_tcp)
+        above = (place[0] + _UP * c.lift, place[1])
+        yield from self._move(above, u(*c.speed), Phase.P5)
+        yield from self._move(place, u(*c.approach_speed), Phase.P5)
+        yield from self._hold(0.2, Phase.P5)
+        self._gripper = 0.0
+        yield from self._hold(u(0.5, 0.7), Phase.P5)
+        yield from self._move((place[0] + _UP * c.lift, place[1]), u(*c.speed), Phase.P5)
+        yield from self._hold(0.3, Phase.P5)
+
+    def _wipe(self, region: np.ndarray, pad_in_tcp: Pose) -> Generator[Step, None, None]:
+        """P2 (transport, contact), P3 (raster strokes in contact), P4 (lift off, inspect)."""
+        c, top = self.config, self.env.config.scene.board_thickness
+        u = self.rng.uniform
+        strokes = self._plan(region)
+        R_pad = _rz(self.rng.normal(0.0, c.yaw_noise))
+        depth = u(*c.press_depth)
+        first = strokes[0]
+        yield from self._move(
+            self._tcp_for_pad(np.r_[first, top + c.hover], R_pad, pad_in_tcp), u(*c.speed), Phase.P2
+        )
+        touch = self._tcp_for_pad(np.r_[first, top - depth], R_pad, pad_in_tcp)
+        yield from self._move(
+            touch, u(*c.approach_speed), Phase.P2, until=lambda: self.info["contact_force"] >= c.contact_force
+        )
+        yield from self._move(touch, 0.05, Phase.P3)
+        speed = u(*c.wipe_speed)
+        for xy in strokes[1:]:
+            yield from self._move(
+                self._tcp_for_pad(np.r_[xy, top - depth], R_pad, pad_in_tcp), speed, Phase.P3
+            )
+        up = self._pose[0] + _UP * (depth + u(*c.inspect_height))
+        yield from self._move((up, self._pose[1]), u(*c.speed) * 0.6, Phase.P4)
+        yield from self._hold(u(*c.inspect_pause), Phase.P4)
+
+    def _plan(self, region: np.ndarray) -> list[np.ndarray]:
+        """Boustrophedon pad-centre waypoints covering region = [x_lo, y_lo, x_hi, y_hi] (world)."""
+        c, sc = self.config, self.env.config.scene
+        px, py = sc.pad_half[:2]
+        x_lo, y_lo, x_hi, y_hi = region
+        n = max(
+            int(self.rng.integers(c.n_columns[0], c.n_columns[1] + 1)), int(np.ceil((x_hi - x_lo) / (2 * px)))
+        )
+        wide = x_hi - x_lo > 2 * px  # else one stroke down the middle
+        xs = np.linspace(x_lo + px, x_hi - px, n) if wide else np.full(1, 0.5 * (x_lo + x_hi))
+        xs = xs + self.rng.uniform(-c.column_jitter, c.column_jitter, len(xs))
+        over = self.rng.uniform(*c.overshoot)
+        ya, yb = y_lo + py - over, y_hi - py + over
+        if yb - ya < 0.04:  # a short dirty strip: still stroke across it
+            mid = 0.5 * (ya + yb)
+            ya, yb = mid - 0.02, mid + 0.02
+        bx, by = sc.board_center
+        lim_x, lim_y = sc.board_half - px - 0.005, sc.board_half - py - 0.005
+        xs = np.clip(xs, bx - lim_x, bx + lim_x)
+        ya, yb = np.clip((ya, yb), by - lim_y, by + lim_y)
+        ends = (yb, ya) if self.rng.random() < 0.5 else (ya, yb)
+        pts = []
+        for i, x in enumerate(xs):
+            y0, y1 = ends if i % 2 == 0 else ends[::-1]
+            pts += [np.array([x, y0]), np.array([x, y1])]
+        return pts
+
+    def _dirt_box(self, all_dirt: bool) -> np.ndarray | None:
+        """[x_lo, y_lo, x_hi, y_hi] of the dirt (all of the seeded region, or what remains, +5 mm)."""
+        env = self.env
+        if all_dirt:
+            h = env.config.dirt.region_half
+            bx, by = env.config.scene.board_center
+            return np.array([bx - h, by - h, bx + h, by + h])
+        rows, cols = np.nonzero(env.dirt.mask)
+        if len(rows) == 0:
+            return None
+        xs, ys = env.dirt.texel_centers()
+        return np.array(
+            [xs[cols].min() - 0.005, ys[rows].min() - 0.005, xs[cols].max() + 0.005, ys[rows].max() + 0.005]
+        )
+
+    # ------------------------------------------------------------------ primitives
+    def _move(
+        self, target: Pose, speed: float, phase: Phase, until: Callable[[], bool] | None = None
+    ) -> Generator[Step, None, None]:
+        p0, R0 = self._pose
+        p1, R1 = target
+        rel = (SO3.from_matrix(R0).inverse() @ SO3.from_matrix(R1)).log()
+        T = max(
+            float(np.linalg.norm(p1 - p0)) / speed,
+            float(np.linalg.norm(rel)) / self.config.turn_rate,
+            2 * self.dt,
+        )
+        n = max(round(T / self.dt), 1)
+        for k in range(1, n + 1):
+            tau = k / n
+            s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+            self._pose = (p0 + s * (p1 - p0), R0 @ SO3.exp(s * rel).as_matrix())
+            yield self._action(), phase
+            if until is not None and until():
+                return
+
+    def _hold(self, seconds: float, phase: Phase) -> Generator[Step, None, None]:
+        for _ in range(max(round(seconds / self.dt), 1)):
+            yield self._action(), phase
+
+    def _action(self) -> np.ndarray:
+        p, R = self._pose
+        return np.r_[p, rotvec_from_matrix(R), self._gripper]
+
+    def _pad_in_tcp(self) -> Pose:
+        """Pad pose in the TCP frame, fixed by the grasp weld."""
+        d, ids = self.env.data, self.env.ids
+        R_tcp = d.site_xmat[ids.tcp_site].reshape(3, 3)
+        p_pad, R_pad = self.env.pad_frame()
+        return R_tcp.T @ (p_pad - d.site_xpos[ids.tcp_site]), R_tcp.T @ R_pad
+
+    @staticmethod
+    def _tcp_for_pad(p_pad: np.ndarray, R_pad: np.ndarray, pad_in_tcp: Pose) -> Pose:
+        p_rel, R_rel = pad_in_tcp
+        R_tcp = R_pad @ R_rel.T
+        return p_pad - R_tcp @ p_rel, R_tcp
+
+
+def run_expert_episode(
+    seed: int, friction: str = "nominal", image_size: int = 64, max_ticks: int | None = None
+) -> Episode:
+    """One scripted demonstration. Frame t = observation at tick t + action commanded at tick t."""
+    cfg = EnvConfig(image_size=image_size)
+    env = WipeEnv(cfg if max_ticks is None else replace(cfg, time_limit=max_ticks))
+    try:
+        obs, info = env.reset(seed=seed, options={"friction": friction})
+        start_img = env.render_board()
+        expert = ScriptedExpert(env, np.random.default_rng([seed, 0x57495045]))
+        images: dict[str, list[np.ndarray]] = {n: [] for n in obs["pixels"]}
+        states, actions, phases = [], [], []
+        ended = False
+        while not ended:
+            step = expert.act(info)
+            if step is None:
+                break
+            action, phase = step
+            for n, im in obs["pixels"].items():
+                images[n].append(im)
+            states.append(obs["agent_pos"])
+            actions.append(action.astype(np.float32))
+            phases.append(int(phase))
+            obs, _, terminated, truncated, info = env.step(action)
+            ended = terminated or truncated
+        end_img = env.render_board()
+    finally:
+        env.close()
+    legal = WIPING_GRAPH.is_legal_sequence(phases)
+    success = bool(expert.finished and info["tool_returned"] and legal and not info["diverged"])
+    meta = {
+        "seed": seed,
+        "friction": info["friction"],
+        "source": "scripted",
+        "success": success,
+        "wipe_completion": wipe_completion(start_img, end_img),  # paper metric, board images
+        "dirt_remaining": info["dirt_remaining"],  # privileged texel count, for comparison
+        "rework_count": expert.rework_count,
+        "n_ticks": len(phases),
+        "diverged": bool(info["diverged"]),
+    }
+    return Episode(
+        images={n: np.stack(v) for n, v in images.items()},
+        state=np.stack(states),
+        action=np.stack(actions),
+        phase=np.array(phases, dtype=np.int64),
+        meta=meta,
+    )
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _yaw_of(R: np.ndarray) -> float:
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _wrap_half(a: float) -> float:
+    """Angle folded into [-π/2, π/2) modulo π."""
+    return float((a + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def _mat(quat: np.ndarray) -> np.ndarray:
+    return SO3(np.asarray(quat, dtype=float)).as_matrix()
