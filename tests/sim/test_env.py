@@ -1,11 +1,13 @@
 import json
 
+import mujoco
 import numpy as np
 import pytest
 
 from tract_core.sim.env import EnvConfig, WipeEnv
 from tract_core.spaces import ACTION_DIM, STATE_DIM, pose_to_action
 from tract_core.task_graph import Phase
+from tract_core.wipe_metric import marker_area
 
 INFO_KEYS = {
     "oracle_phase",
@@ -122,3 +124,13 @@ def test_time_limit_truncates(env):
     for _ in range(39):
         assert not env.step(a)[3]
     assert env.step(a)[3]
+
+
+def test_board_image_hides_the_tool(env):
+    """A pad left lying on the board must not hide marker from the wipe metric."""
+    env.reset(seed=0)
+    before = marker_area(env.render_board())
+    adr = env.model.jnt_qposadr[env.model.body_jntadr[env.ids.tool_body]]
+    env.data.qpos[adr : adr + 3] = [*env.config.scene.board_center, 0.03]
+    mujoco.mj_forward(env.model, env.data)
+    assert marker_area(env.render_board()) == before

@@ -93,6 +93,7 @@ class WipeEnv(gym.Env):
         if abs(self._frames_per_tick * c.tick_hz - c.camera_hz) > 1e-9:
             raise ValueError("camera_hz must be a multiple of tick_hz")
         self._robot_bodies = frozenset(self.ids.robot_bodies.tolist())
+        self._tool_geoms = np.flatnonzero(self.model.geom_bodyid == self.ids.tool_body)
         self._frames: dict[str, np.ndarray] = {}
         self.camera_frames: list[tuple[float, dict[str, np.ndarray]]] = []  # this tick's (t [s], frames)
         self._ext_force = np.zeros(3)
@@ -172,9 +173,19 @@ class WipeEnv(gym.Env):
         return obs, 0.0, diverged, truncated, info
 
     def render_board(self, size: int | None = None) -> np.ndarray:
-        """Top-down orthographic image of the board (robot hidden), for the wipe metric."""
+        """Top-down orthographic image of the board, for the wipe metric.
+
+        The robot and the tool are hidden, as if the board were photographed with the tool lifted
+        away: a failed trial can leave the pad lying on the board, and marker under it must still
+        count as marker.
+        """
         s = size or self.config.board_image_size
-        return self._rig_ready().render(self.data, self._board_cam, (s, s), BOARD_GEOMGROUP)
+        rgba = self.model.geom_rgba[self._tool_geoms].copy()
+        self.model.geom_rgba[self._tool_geoms, 3] = 0.0
+        try:
+            return self._rig_ready().render(self.data, self._board_cam, (s, s), BOARD_GEOMGROUP)
+        finally:
+            self.model.geom_rgba[self._tool_geoms] = rgba
 
     def render(self) -> np.ndarray:
         return self.render_board()
