@@ -1,0 +1,767 @@
+"""The external trial review: a blinded review page and its JSON API (an APIRouter to mount).
+
+Trials are every row of every ``trials.parquet`` under the results directory (`tract eval` runs)
+whose ``.rrd`` exists, and every dashboard recording ``recordings/*.rrd``. Each has an opaque id
+(:meth:`ReviewStore.opaque` of its key), so nothing in a URL names a variant.
+
+Blinding (the default): the API never sends a variant name, a file name, a seed, the automated
+reviewer's ambiguity and stall findings or the policy's own telemetry (raw / accepted phase, γ,
+s_t, its events) for a trial until the requesting reviewer has submitted an annotation for it.
+Trials appear in an order shuffled per reviewer (an HMAC of reviewer and trial under the store's
+secret) and are labelled by their place in it; runs are labelled by number. What the reviewer
+gets before submitting is what an observer of the robot would: camera and board frames, the
+friction condition, the duration and the automated full-sequence success verdict to confirm or
+override. Exports and the reviewed Table I are refused while blinded (they name variants).
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import re
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import polars as pl
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.routing import APIRoute
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.rerun_viewer import RerunViewer
+from tract_core.eval.outputs import TRIALS
+from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
+from tract_core.rerun_log import read_series
+from tract_core.review_store import (
+    CATEGORIES,
+    ID_LENGTH,
+    NOTE_MAX,
+    REVIEWER_PATTERN,
+    Annotation,
+    ReviewerId,
+    ReviewStore,
+    StaleVersion,
+    Verdict,
+)
+
+log = logging.getLogger(__name__)
+STATIC = Path(__file__).resolve().parent.parent / "web_static"
+RECORDINGS = "recordings"  # the dashboard's run name
+_DASHBOARD_FILE = re.compile(r"^\d{8}-\d{6}_(?P<variant>[A-Za-z0-9]+)_(?P<seed>\d+)(?:-\d+)?\.rrd$")
+_START_EVENT = re.compile(r"friction=(?P<friction>[a-z]+)")
+
+TrialId = Annotated[str, PathParam(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque trial id")]
+RunId = Annotated[str | None, Query(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque run id")]
+ReviewerQ = Annotated[
+    str | None, Query(pattern=REVIEWER_PATTERN, description="who is asking (blinding is per reviewer)")
+]
+ViewName = Annotated[str, PathParam(pattern=r"^[a-z0-9_]{1,32}$")]
+
+
+# -- catalog -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Trial:
+    id: str  # opaque, public
+    key: str  # the review store's key (names the variant: never sent while blinded)
+    run_id: str
+    friction: str
+    recording: Path
+    automated_success: bool | None
+    facts: dict[str, Any]  # what unblinding reveals: the trials.parquet row, or the recording's name facts
+
+
+@dataclass(frozen=True)
+class Run:
+    id: str
+    name: str  # directory relative to the results root, or "recordings"
+    kind: Literal["eval", "recordings"]
+    path: Path
+    modified: float
+    trials: tuple[str, ...] = ()
+
+
+class Catalog:
+    """Scans the results and recordings directories on every call; parsed files are cached by mtime."""
+
+    def __init__(self, results: Path, recordings: Path, store: ReviewStore) -> None:
+        self.results, self.recordings, self.store = Path(results), Path(recordings), store
+        self._cache: dict[Path, tuple[int, Any]] = {}
+        self._lock = threading.Lock()
+
+    def _cached(self, path: Path, parse: Callable[[Path], Any]) -> Any:
+        mtime = path.stat().st_mtime_ns
+        with self._lock:
+            hit = self._cache.get(path)
+        if hit is not None and hit[0] == mtime:
+            return hit[1]
+        value = parse(path)
+        with self._lock:
+            self._cache[path] = (mtime, value)
+        return value
+
+    def scan(self) -> tuple[list[Run], dict[str, Trial]]:
+        """Every run and every reviewable trial (one with a recording), by opaque id."""
+        runs: list[Run] = []
+        trials: dict[str, Trial] = {}
+        seen: set[str] = set()
+        for parquet in sorted(self.results.rglob(TRIALS)) if self.results.is_dir() else []:
+            run_dir = parquet.parent
+            name = run_dir.resolve().name  # part of every trial key, see trial_key
+            if name in seen:
+                log.warning("skipping %s: another run directory is also named %r", run_dir, name)
+                continue
+            seen.add(name)
+            run_id = self.store.opaque(f"run:{name}")
+            found = self._cached(parquet, lambda p, r=run_id: self._eval_trials(p, r))
+            label = str(run_dir.relative_to(self.results)) if run_dir != self.results else name
+            runs.append(
+                Run(run_id, label, "eval", run_dir, parquet.stat().st_mtime, tuple(t.id for t in found))
+            )
+            trials |= {t.id: t for t in found}
+        files = sorted(self.recordings.glob("*.rrd")) if self.recordings.is_dir() else []
+        if files:
+            run_id = self.store.opaque(f"run:{RECORDINGS}")
+            found = [self._cached(p, lambda p, r=run_id: self._recording_trial(p, r)) for p in files]
+            newest = max(p.stat().st_mtime for p in files)
+            runs.append(
+                Run(run_id, RECORDINGS, "recordings", self.recordings, newest, tuple(t.id for t in found))
+            )
+            trials |= {t.id: t for t in found}
+        return runs, trials
+
+    def _eval_trials(self, parquet: Path, run_id: str) -> list[Trial]:
+        run_dir = parquet.parent
+        out = []
+        for row in load_trials(run_dir).iter_rows(named=True):
+            rec = run_dir / row["recording"] if row["recording"] else None
+            if rec is None or not rec.is_file():
+                continue  # run with --no-record: nothing to watch
+            key = trial_key(run_dir, row["trial_id"])
+            facts = {"run": run_dir.name, **row}
+            out.append(
+                Trial(self.store.opaque(key), key, run_id, row["friction"], rec, row["success"], facts)
+            )
+        return out
+
+    def _recording_trial(self, path: Path, run_id: str) -> Trial:
+        key = f"recording:{path.name}"
+        m = _DASHBOARD_FILE.match(path.name)
+        facts: dict[str, Any] = {"recording": path.name}
+        if m:
+            facts |= {"variant": m["variant"], "seed": int(m["seed"])}
+        friction = "unknown"
+        try:
+            events = read_series(path, "events/run")["text"].explode().to_list()
+        except KeyError:  # a recording that has not logged its start event (yet)
+            events = []
+        except RuntimeError as exc:  # not (yet) a readable .rrd: listed, and the player says why
+            log.warning("%s: %s", path, exc)
+            events = []
+        for text in events:
+            if (f := _START_EVENT.search(text or "")) is not None:
+                friction = f["friction"]
+                break
+        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts)
+
+
+# -- recordings: frames and telemetry ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class View:
+    ticks: np.ndarray  # int[N], increasing
+    times: np.ndarray  # float[N] sim time [s]
+    offsets: np.ndarray  # int[N+1] into data
+    data: bytes  # the N encoded images back to back
+    media_type: str
+
+    @property
+    def duration_s(self) -> float:
+        """Time of the last image plus one logging interval."""
+        dt = float(np.median(np.diff(self.times))) if len(self.times) > 1 else 0.0
+        return float(self.times[-1]) + dt
+
+    def at(self, tick: int) -> bytes | None:
+        """The latest image logged at or before ``tick``."""
+        i = int(np.searchsorted(self.ticks, tick, side="right")) - 1
+        return None if i < 0 else self.data[self.offsets[i] : self.offsets[i + 1]]
+
+
+def read_views(path: Path) -> dict[str, View]:
+    """Every image entity of a recording (``camera/<name>`` first, then ``board``), by view name.
+
+    One query over all of them: :func:`read_series` would re-read the file once per entity.
+    """
+    from rerun.chunk import RrdReader  # needs datafusion (rerun-sdk[catalog])
+
+    store = RrdReader(str(path)).stream().collect()
+    cols = store.schema().component_columns()
+    entities = {c.entity_path for c in cols if c.archetype.endswith("EncodedImage") and not c.is_static}
+    cams = sorted(e for e in entities if e.startswith("/camera/"))
+    ordered = cams + sorted(entities - set(cams))
+    if not ordered:
+        return {}
+    df = store.reader(index="tick", contents=ordered).to_polars().sort("tick")
+    views = {}
+    for entity in ordered:
+        rows = df.filter(pl.col(f"{entity}:EncodedImage:blob").is_not_null())
+        blobs = rows[f"{entity}:EncodedImage:blob"].list.first()
+        data = blobs.explode().to_numpy().astype(np.uint8).tobytes()
+        offsets = np.concatenate([[0], np.cumsum(blobs.list.len().to_numpy(), dtype=np.int64)])
+        times = rows["sim_time"].dt.total_nanoseconds().to_numpy() / 1e9
+        media = rows[f"{entity}:EncodedImage:media_type"].list.first()[0]
+        views[entity.strip("/").removeprefix("camera/")] = View(
+            rows["tick"].to_numpy(), times, offsets, data, media
+        )
+    return views
+
+
+class FrameCache:
+    """Decoded recordings, least recently used first out."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self._items: OrderedDict[tuple[Path, int], dict[str, View]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def views(self, path: Path) -> dict[str, View]:
+        key = (path, path.stat().st_mtime_ns)
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        views = read_views(path)
+        with self._lock:
+            self._items[key] = views
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return views
+
+
+# -- API models ----------------------------------------------------------------------------------
+
+
+class ErrorOut(BaseModel):
+    detail: str
+
+
+class ConfigOut(BaseModel):
+    blinded: bool
+    categories: list[str]
+    note_max: int
+    reviewer_pattern: str
+
+
+class RunOut(BaseModel):
+    id: str
+    label: str
+    kind: Literal["eval", "recordings"]
+    trials: int
+    modified: float
+
+
+class TrialOut(BaseModel):
+    id: str
+    label: str = Field(description="the trial's place in this reviewer's shuffled order")
+    run_id: str
+    run_label: str
+    friction: str
+    reviewed: bool = Field(description="by the requesting reviewer (by anyone if none is given)")
+    reviewers: int
+
+
+class ViewOut(BaseModel):
+    name: str
+    ticks: list[int]
+
+
+class AnnotationOut(Verdict):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    trial_id: str
+    reviewer: str
+    version: int
+    created_at: float
+    blind: bool
+
+    @classmethod
+    def of(cls, a: Annotation) -> AnnotationOut:
+        meta = {"trial_id": a.trial_id, "reviewer": a.reviewer, "version": a.version}
+        return cls(**meta, created_at=a.created_at, blind=a.blind, **a.verdict.model_dump())
+
+
+class TrialDetailOut(TrialOut):
+    ticks: list[int] = Field(description="the player's timeline: ticks of the first view")
+    times: list[float] = Field(description="sim time of each of those ticks [s]")
+    duration_s: float
+    views: list[ViewOut]
+    automated_success: bool | None
+    annotation: AnnotationOut | None = Field(description="this reviewer's latest annotation")
+    unblinded: dict[str, Any] | None = Field(
+        description="variant, seed, automated verdicts and rule hits: null until this reviewer has submitted"
+    )
+
+
+class AnnotationIn(Verdict):
+    reviewer: ReviewerId
+    base_version: int | None = Field(
+        None, ge=1, le=1_000_000, description="the version this edit replaces; null for a first annotation"
+    )
+
+
+class SeriesOut(BaseModel):
+    tick: list[int]
+    value: list[float | None]
+
+
+class GammaOut(BaseModel):
+    tick: list[int]
+    value: list[list[float | None]] = Field(description="γ_{t,j}, j = 0..H-1, per tick")
+
+
+class EventOut(BaseModel):
+    tick: int
+    category: str
+    text: str
+
+
+class TelemetryOut(BaseModel):
+    raw_phase: SeriesOut | None
+    accepted_phase: SeriesOut | None
+    oracle_phase: SeriesOut | None
+    s: SeriesOut | None
+    k_t: SeriesOut | None
+    gamma: GammaOut | None
+    events: list[EventOut]
+
+
+class ViewerOut(BaseModel):
+    url: str
+
+
+class AgreementOut(BaseModel):
+    rater_a: str
+    rater_b: str
+    verdict: str
+    n: int
+    observed: float
+    kappa: float | None
+
+
+class ReviewedTrialOut(BaseModel):
+    id: str
+    trial_id: str
+    variant: str
+    friction: str
+    seed: int
+    success: bool | None
+    ambiguity: bool | None
+    stall: bool | None
+    wipe_completion: float | None
+    source: str
+    reviewer_ids: list[str]
+
+
+class ResultsOut(BaseModel):
+    run_id: str
+    markdown: str
+    trials: list[ReviewedTrialOut]
+    agreement: list[AgreementOut]
+
+
+_SCALARS = {
+    "raw_phase": "phase/raw",
+    "accepted_phase": "phase/accepted",
+    "oracle_phase": "phase/oracle",
+    "s": "integrator/s",
+    "k_t": "route/k_t",
+}
+_EVENTS = ("transition", "lineage", "integrator", "clamp", "loop", "run")
+
+
+def _finite(x: Any) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN and infinities become null (JSON has neither)."""
+    if isinstance(x, float):
+        return _finite(x)
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def _series(path: Path, entity: str, column: str) -> pl.DataFrame | None:
+    """The entity's rows that hold ``column``, or None where the variant never logged it (no γ for an
+    unrouted policy, no phase for A0: their series styles are logged regardless)."""
+    try:
+        df = read_series(path, entity)
+    except KeyError:
+        return None
+    if column not in df.columns:
+        return None
+    df = df.filter(pl.col(column).is_not_null())
+    return None if df.is_empty() else df
+
+
+def _telemetry(path: Path) -> TelemetryOut:
+    out: dict[str, Any] = {}
+    for name, entity in _SCALARS.items():
+        df = _series(path, entity, "scalars")
+        out[name] = (
+            None
+            if df is None
+            else SeriesOut(
+                tick=df["tick"].to_list(), value=[_finite(v) for v in df["scalars"].list.first().to_list()]
+            )
+        )
+    df = _series(path, "route/gamma", "scalars")
+    out["gamma"] = (
+        None
+        if df is None
+        else GammaOut(
+            tick=df["tick"].to_list(), value=[[_finite(v) for v in row] for row in df["scalars"].to_list()]
+        )
+    )
+    events = []
+    for category in _EVENTS:
+        df = _series(path, f"events/{category}", "text")
+        if df is not None:
+            for tick, texts in zip(df["tick"].to_list(), df["text"].to_list(), strict=True):
+                events += [EventOut(tick=tick, category=category, text=t) for t in texts]
+    return TelemetryOut(**out, events=sorted(events, key=lambda e: e.tick))
+
+
+# -- router --------------------------------------------------------------------------------------
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {c: {"model": ErrorOut} for c in (*codes, 422)}
+
+
+def _describe(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        if err["type"] == "json_invalid":
+            parts.append(f"malformed JSON: {err.get('ctx', {}).get('error', err['msg'])}")
+            continue
+        where = ".".join(str(p) for p in err["loc"] if p != "body") or "body"
+        parts.append(f"{where}: {err['msg']}")
+    return "; ".join(parts)
+
+
+class _Route(APIRoute):
+    """Invalid requests get 422 with one line of text: FastAPI's default echoes the input, which
+    need not even be serialisable (a NaN the JSON parser let through would turn it into a 500)."""
+
+    def get_route_handler(self) -> Any:
+        handler = super().get_route_handler()
+
+        async def route(request: Request) -> Response:
+            try:
+                return await handler(request)
+            except RequestValidationError as exc:
+                return JSONResponse({"detail": _describe(exc)}, status_code=422)
+
+        return route
+
+
+def review_router(
+    results: Path = Path("results"),
+    recordings: Path = Path("recordings"),
+    db_path: Path | None = None,
+    *,
+    blinded: bool = True,
+    viewer: RerunViewer | None = None,
+) -> APIRouter:
+    """The review API under ``/api/review`` and the page at ``/review``.
+
+    ``db_path`` defaults to ``recordings/reviews.sqlite``. ``viewer`` is the rerun web-viewer launcher
+    (pass the dashboard's, so one viewer process serves both); one is made on first use otherwise.
+    """
+    store = ReviewStore(db_path or Path(recordings) / "reviews.sqlite")
+    catalog = Catalog(results, recordings, store)
+    frames = FrameCache()
+    viewers: list[RerunViewer] = [viewer] if viewer is not None else []
+    router = APIRouter(route_class=_Route)
+
+    def run_labels(runs: list[Run]) -> dict[str, str]:
+        if not blinded:
+            return {r.id: r.name for r in runs}
+        evals = sorted((r for r in runs if r.kind == "eval"), key=lambda r: r.name)
+        labels = {r.id: f"run {i + 1}" for i, r in enumerate(evals)}
+        return labels | {r.id: "dashboard recordings" for r in runs if r.kind == "recordings"}
+
+    def shuffled(trials: dict[str, Trial], reviewer: str | None) -> list[str]:
+        """This reviewer's order of the trials: by an HMAC of reviewer and trial id."""
+        return sorted(trials, key=lambda t: store.opaque(f"order:{reviewer or ''}:{t}"))
+
+    def lookup(trial_id: str) -> tuple[list[Run], dict[str, Trial], Trial]:
+        runs, trials = catalog.scan()
+        if trial_id not in trials:
+            raise HTTPException(404, f"no trial with id {trial_id!r}")
+        return runs, trials, trials[trial_id]
+
+    def player(trial: Trial) -> dict[str, View]:
+        try:
+            views = frames.views(trial.recording)
+        except RuntimeError as exc:  # rerun's reader: a truncated file or not an .rrd at all
+            log.warning("%s: %s", trial.recording, exc)  # not in the reply: the path may name the variant
+            raise HTTPException(503, f"trial {trial.id!r}: its recording cannot be read") from exc
+        if not views:
+            raise HTTPException(404, f"trial {trial.id!r} has no images in its recording")
+        return views
+
+    def revealed(trial: Trial, reviewer: str | None) -> bool:
+        """Blinded: only after this reviewer has submitted an annotation for this trial."""
+        return not blinded or (reviewer is not None and bool(store.latest(trial.id, reviewer)))
+
+    def require_revealed(trial: Trial, reviewer: str | None) -> None:
+        if not revealed(trial, reviewer):
+            who = "give ?reviewer= and " if reviewer is None else ""
+            raise HTTPException(403, f"blinded review: {who}submit an annotation of this trial first")
+
+    def require_unblinded(what: str) -> None:
+        if blinded:
+            raise HTTPException(403, f"blinded review: {what} names the variants; serve the review unblinded")
+
+    def summaries(
+        runs: list[Run], trials: dict[str, Trial], reviewer: str | None, ids: list[str]
+    ) -> list[TrialOut]:
+        latest = store.latest()
+        by_trial: dict[str, set[str]] = {}
+        for a in latest:
+            by_trial.setdefault(a.trial_id, set()).add(a.reviewer)
+        labels = {t: f"#{i + 1}" for i, t in enumerate(shuffled(trials, reviewer))}
+        rlabels = run_labels(runs)
+        out = []
+        for t in ids:
+            trial, who = trials[t], by_trial.get(t, set())
+            out.append(
+                TrialOut(
+                    id=t,
+                    label=labels[t],
+                    run_id=trial.run_id,
+                    run_label=rlabels[trial.run_id],
+                    friction=trial.friction,
+                    reviewed=(reviewer in who) if reviewer is not None else bool(who),
+                    reviewers=len(who),
+                )
+            )
+        return out
+
+    @router.get("/api/review/config", response_model=ConfigOut, tags=["review"], responses=_errors())
+    def config() -> ConfigOut:
+        """The review's mode and the annotation vocabulary."""
+        return ConfigOut(
+            blinded=blinded, categories=list(CATEGORIES), note_max=NOTE_MAX, reviewer_pattern=REVIEWER_PATTERN
+        )
+
+    @router.get("/api/review/runs", response_model=list[RunOut], tags=["review"], responses=_errors())
+    def list_runs() -> list[RunOut]:
+        """`tract eval` runs under the results directory, and the dashboard's recordings."""
+        runs, _ = catalog.scan()
+        labels = run_labels(runs)
+        return [
+            RunOut(id=r.id, label=labels[r.id], kind=r.kind, trials=len(r.trials), modified=r.modified)
+            for r in runs
+        ]
+
+    @router.get("/api/review/trials", response_model=list[TrialOut], tags=["review"], responses=_errors())
+    def list_trials(
+        reviewer: ReviewerQ = None,
+        run: RunId = None,
+        friction: Annotated[str | None, Query(pattern=r"^[a-z]{1,16}$", description="condition")] = None,
+        reviewed: Annotated[
+            bool | None, Query(description="by this reviewer (by anyone if none given)")
+        ] = None,
+    ) -> list[TrialOut]:
+        """Trials, in this reviewer's shuffled order when blinded, filtered by run, condition, reviewed."""
+        runs, trials = catalog.scan()
+        ids = shuffled(trials, reviewer) if blinded else sorted(trials, key=lambda t: trials[t].key)
+        ids = [
+            t
+            for t in ids
+            if (run is None or trials[t].run_id == run) and friction in (None, trials[t].friction)
+        ]
+        out = summaries(runs, trials, reviewer, ids)
+        return [t for t in out if reviewed is None or t.reviewed == reviewed]
+
+    @router.get(
+        "/api/review/trials/{trial_id}",
+        response_model=TrialDetailOut,
+        tags=["review"],
+        responses=_errors(404),
+    )
+    def trial_detail(trial_id: TrialId, reviewer: ReviewerQ = None) -> TrialDetailOut:
+        """One trial for the player: its views, timeline, and (once unblinded) what it was."""
+        runs, trials, trial = lookup(trial_id)
+        views = player(trial)
+        first = next(iter(views.values()))
+        mine = store.latest(trial.id, reviewer) if reviewer is not None else []
+        unblinded = _json_safe(trial.facts) if revealed(trial, reviewer) else None
+        return TrialDetailOut(
+            **summaries(runs, trials, reviewer, [trial_id])[0].model_dump(),
+            ticks=first.ticks.tolist(),
+            times=[round(float(t), 4) for t in first.times],
+            duration_s=first.duration_s,
+            views=[ViewOut(name=n, ticks=v.ticks.tolist()) for n, v in views.items()],
+            automated_success=trial.automated_success,
+            annotation=AnnotationOut.of(mine[-1]) if mine else None,
+            unblinded=unblinded,
+        )
+
+    @router.get(
+        "/api/review/trials/{trial_id}/frames/{view}",
+        tags=["review"],
+        response_class=Response,
+        responses={200: {"content": {"image/jpeg": {}}}, **_errors(404, 503)},
+    )
+    def frame(
+        trial_id: TrialId, view: ViewName, tick: Annotated[int, Query(ge=0, le=10_000_000)] = 0
+    ) -> Response:
+        """The view's image at ``tick`` (the latest one logged at or before it), as it was recorded."""
+        _, _, trial = lookup(trial_id)
+        views = player(trial)
+        if view not in views:
+            raise HTTPException(404, f"trial {trial_id!r} has no view {view!r}; it has {', '.join(views)}")
+        image = views[view].at(tick)
+        if image is None:
+            raise HTTPException(404, f"view {view!r} has no image at or before tick {tick}")
+        headers = {"Cache-Control": "private, max-age=3600"}
+        return Response(image, media_type=views[view].media_type, headers=headers)
+
+    @router.get(
+        "/api/review/trials/{trial_id}/telemetry",
+        response_model=TelemetryOut,
+        tags=["review"],
+        responses=_errors(403, 404),
+    )
+    def telemetry(trial_id: TrialId, reviewer: ReviewerQ = None) -> TelemetryOut:
+        """Raw vs accepted phase, γ, k_t, s_t and the loop's events: withheld while blinded."""
+        _, _, trial = lookup(trial_id)
+        require_revealed(trial, reviewer)
+        return _telemetry(trial.recording)
+
+    @router.post(
+        "/api/review/trials/{trial_id}/viewer",
+        response_model=ViewerOut,
+        tags=["review"],
+        responses=_errors(403, 404, 503),
+    )
+    def open_viewer(trial_id: TrialId, reviewer: ReviewerQ = None) -> ViewerOut:
+        """Serve the full recording in rerun's web viewer (127.0.0.1 only): withheld while blinded."""
+        _, _, trial = lookup(trial_id)
+        require_revealed(trial, reviewer)
+        if not viewers:
+            viewers.append(RerunViewer())
+        try:
+            return ViewerOut(url=viewers[0].open(trial.recording))
+        except (OSError, RuntimeError) as exc:  # TimeoutError is an OSError
+            raise HTTPException(503, f"rerun's web viewer did not start: {exc}") from exc
+
+    @router.get(
+        "/api/review/trials/{trial_id}/annotations",
+        response_model=list[AnnotationOut],
+        tags=["review"],
+        responses=_errors(403, 404),
+    )
+    def history(trial_id: TrialId, reviewer: ReviewerQ = None) -> list[AnnotationOut]:
+        """Every version submitted for the trial, oldest first; blinded: only the reviewer's own."""
+        lookup(trial_id)
+        if blinded and reviewer is None:
+            raise HTTPException(
+                403, "blinded review: give ?reviewer= (reviewers see only their own annotations)"
+            )
+        return [AnnotationOut.of(a) for a in store.history(trial_id, reviewer)]
+
+    @router.post(
+        "/api/review/trials/{trial_id}/annotations",
+        response_model=AnnotationOut,
+        status_code=201,
+        tags=["review"],
+        responses=_errors(400, 404, 409, 503),
+    )
+    def submit(trial_id: TrialId, body: Annotated[AnnotationIn, Body()]) -> AnnotationOut:
+        """Append a version of this reviewer's annotation; an edit names the version it replaces."""
+        _, _, trial = lookup(trial_id)
+        duration = next(iter(player(trial).values())).duration_s
+        if body.end_s is not None and body.end_s > duration:
+            raise HTTPException(422, f"end_s {body.end_s} s is after the end of the trial ({duration:.2f} s)")
+        verdict = Verdict(**body.model_dump(exclude={"reviewer", "base_version"}))
+        blind = blinded and body.base_version is None  # later versions are made after unblinding
+        try:
+            ann = store.submit(trial.id, trial.key, body.reviewer, verdict, body.base_version, blind)
+        except StaleVersion as exc:
+            raise HTTPException(409, str(exc)) from exc
+        return AnnotationOut.of(ann)
+
+    @router.get(
+        "/api/review/export",
+        tags=["review"],
+        response_class=Response,
+        responses={200: {"content": {"text/csv": {}, "application/octet-stream": {}}}, **_errors(403)},
+    )
+    def export(
+        fmt: Annotated[Literal["csv", "parquet"], Query(alias="format")] = "csv",
+        history: Annotated[bool, Query(description="every version, or only the latest per reviewer")] = True,
+    ) -> Response:
+        """The annotations (with the trial keys, which name variants): refused while blinded."""
+        require_unblinded("the export")
+        df = store.frame(history)
+        name = f"reviews.{fmt}"
+        headers = {"Content-Disposition": f'attachment; filename="{name}"'}
+        if fmt == "csv":
+            return Response(df.write_csv(), media_type="text/csv", headers=headers)
+        buf = io.BytesIO()
+        df.write_parquet(buf)
+        return Response(buf.getvalue(), media_type="application/octet-stream", headers=headers)
+
+    @router.get(
+        "/api/review/results", response_model=ResultsOut, tags=["review"], responses=_errors(403, 404)
+    )
+    def results_from_reviews(run: Annotated[str, Query(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$")]) -> ResultsOut:
+        """Table I of one `tract eval` run from the reviews, with Cohen's κ: refused while blinded."""
+        require_unblinded("Table I")
+        runs, _ = catalog.scan()
+        match = [r for r in runs if r.id == run and r.kind == "eval"]
+        if not match:
+            raise HTTPException(404, f"no `tract eval` run with id {run!r}")
+        table = table_from_reviews(match[0].path, store)
+        rows = [
+            ReviewedTrialOut(
+                id=store.opaque(trial_key(match[0].path, r["trial_id"])),
+                source=r["ambiguity_source"],
+                **{k: _json_safe(r[k]) for k in ReviewedTrialOut.model_fields if k not in ("id", "source")},
+            )
+            for r in table.trials.iter_rows(named=True)
+        ]
+        agreement = [AgreementOut(**_json_safe(r)) for r in table.agreement.iter_rows(named=True)]
+        return ResultsOut(run_id=run, markdown=table.markdown, trials=rows, agreement=agreement)
+
+    @router.get("/review", include_in_schema=False)
+    def page() -> FileResponse:
+        return FileResponse(STATIC / "review.html")
+
+    @router.get("/review/review.js", include_in_schema=False)
+    def script() -> FileResponse:
+        return FileResponse(STATIC / "review.js", media_type="text/javascript")
+
+    @router.get("/review/review.css", include_in_schema=False)
+    def style() -> FileResponse:
+        return FileResponse(STATIC / "review.css", media_type="text/css")
+
+    return router
