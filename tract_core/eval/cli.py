@@ -2,8 +2,12 @@
 
     tract eval --variants A0,A1,TP,TU,TR,TF --trials N --seed S --friction nominal|perturbed|both
                --out DIR [--workers W] [--checkpoints DIR] [--time-limit SECONDS] [--no-record]
+    tract eval --from-reviews DIR [--reviews recordings/reviews.sqlite]
 
 Trial i of every variant and condition uses seed S + i. docs/evaluation.md has the protocol.
+``--from-reviews`` recomputes Table I of an earlier run from the review page's verdicts
+(docs/review.md), falling back to the automated reviewer where no human reviewed, and writes
+``table_reviewed.md`` beside it.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="trial i uses episode seed SEED + i (default 0)")
     parser.add_argument("--friction", default="nominal", help="nominal, perturbed or both (default nominal)")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (new or empty)")
+    parser.add_argument("--out", type=Path, help="output directory (new or empty)")
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     parser.add_argument(
         "--checkpoints",
@@ -39,9 +43,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float, default=EvalConfig.time_limit_s, help="seconds per trial")
     parser.add_argument("--no-record", action="store_true", help="skip the per-trial .rrd recordings")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--from-reviews", type=Path, metavar="DIR", help="recompute Table I of DIR from the reviews"
+    )
+    parser.add_argument(
+        "--reviews", type=Path, default=Path("recordings/reviews.sqlite"), help="review database"
+    )
+
+
+def _from_reviews(eval_dir: Path, db: Path) -> int:
+    from tract_core.eval.reviews import table_from_reviews
+
+    if not (eval_dir / TRIALS).is_file():
+        raise UsageError(f"{eval_dir} holds no {TRIALS}: run `tract eval --out {eval_dir}` first")
+    reviewed = table_from_reviews(eval_dir, db)
+    (eval_dir / "table_reviewed.md").write_text(reviewed.markdown)
+    print(reviewed.markdown)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.from_reviews is not None:
+        return _from_reviews(args.from_reviews, args.reviews)
+    if args.out is None:
+        raise UsageError("--out is required (or --from-reviews DIR)")
     variants = parse_variants(args.variants)
     specs = trial_specs(variants, parse_friction(args.friction), args.trials, args.seed)
     if args.time_limit <= 0:
