@@ -8,6 +8,7 @@ import numpy as np
 from tract_core.data.episode import Episode
 
 PHASES = (0, 1, 2, 3, 4, 2, 3, 4, 5)  # one re-wipe (P4 -> P2)
+VIDEO_MAE = 3.0  # grey levels of decoded frames; measured ~0.7-1.2 for VP9 yuv444p CRF 20 at 64x64
 
 
 def frames(rng: np.random.Generator, T: int, size: int) -> np.ndarray:

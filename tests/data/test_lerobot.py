@@ -8,14 +8,13 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
-from synthetic_demo import make_episode
+from synthetic_demo import VIDEO_MAE, make_episode
 
 from tract_core.data.lerobot import DatasetConfig, LeRobotDataset, LeRobotWriter, rework_count
 from tract_core.errors import UsageError
 from tract_core.spaces import ACTION_NAMES, STATE_NAMES
 
 LENGTHS = (40, 55, 31)
-VIDEO_MAE = 3.0  # grey levels; measured ~0.7-1.2 for VP9 yuv444p CRF 20 at 64x64
 
 
 @pytest.fixture

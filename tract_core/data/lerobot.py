@@ -1,4 +1,4 @@
-"""LeRobot v3.0 dataset writer (:class:`LeRobotWriter`) and reader (:class:`LeRobotDataset`).
+"""LeRobot v3.0 dataset layout, writer (:class:`LeRobotWriter`) and reader (:class:`LeRobotDataset`).
 
 Layout (paths relative to the dataset root)::
 
@@ -10,49 +10,32 @@ Layout (paths relative to the dataset root)::
     videos/observation.images.<cam>/chunk-CCC/file-FFF.mp4
     .tract/                                          lock, staging area and journal (ours)
 
-Videos are VP9 (libvpx, yuv444p, CRF 20) in MP4 through PyAV. Every episode is encoded on its own,
-so it starts on a key frame, and merging or dropping episodes later is a lossless packet remux
-(LeRobot concatenates its video files the same way); no frame is ever encoded twice.
-
-Commit protocol (a redo journal; every mutation is one transaction under ``.tract/lock``):
-
-1. Recover: if ``.tract/journal.json`` exists, finish it (step 4); then delete ``.tract/staging``,
-   which holds only files of transactions that never committed.
-2. Stage: write every new or replaced file (data, videos, all of ``meta/``) under
-   ``.tract/staging/<id>/`` and fsync it. Nothing visible has changed yet.
-3. Commit: write the journal (the list of staged -> final moves and of obsolete files) to a temp
-   file, fsync it and ``os.replace`` it to ``.tract/journal.json``. This rename is the commit point.
-4. Apply: ``os.replace`` each staged file onto its final path, delete the obsolete files, delete
-   the journal. Every step is idempotent, so step 1 can redo it after a crash.
-
-A process killed at any moment therefore leaves either the previous dataset (plus staging garbage
-that the next open removes) or a committed journal that the next open (reader or writer) rolls
-forward: the dataset always loads with every finished episode. Appending writes new files under
-fresh file indices; :meth:`LeRobotWriter.consolidate` and :meth:`LeRobotWriter.delete` rewrite
-the dataset into ``file-000`` onwards within the size limits, renumbering episodes and frames.
+Videos are VP9 MP4s, one encode per episode, remuxed later and never re-encoded
+(:mod:`tract_core.data.video`). Every mutation, all of ``meta/`` included, is one crash-safe
+transaction (:mod:`tract_core.data.transaction`, which describes the commit protocol), and every
+open (reader or writer) first rolls forward an interrupted one, so the dataset always loads with
+every finished episode. Appending writes new files under fresh file indices;
+:meth:`LeRobotWriter.consolidate` and :meth:`LeRobotWriter.delete` rewrite the dataset into
+``file-000`` onwards within the size limits, renumbering episodes and frames.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
-import os
-import shutil
-import uuid
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from fractions import Fraction
-from functools import cached_property
+from functools import cached_property, partial
 from itertools import groupby, pairwise
 from pathlib import Path
 
-import av
 import numpy as np
 import polars as pl
 
 from tract_core.data.episode import Episode
+from tract_core.data.transaction import TRACT_DIR, Transaction, locked, transaction
+from tract_core.data.video import VideoCodec, VideoPacker, decode_video, encode_video, frame_of
 from tract_core.errors import UsageError
 from tract_core.spaces import ACTION_DIM, ACTION_NAMES, STATE_DIM, STATE_NAMES
 from tract_core.task_graph import WIPING_GRAPH
@@ -66,7 +49,6 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 IMAGE_PREFIX = "observation.images."
 STAT_NAMES = ("mean", "std", "min", "max")
-_TRACT = ".tract"
 _MB = 1024 * 1024
 # pandas metadata that makes "task" the index of meta/tasks.parquet, as LeRobot's pandas loader expects
 _TASKS_PANDAS_META = {
@@ -77,22 +59,6 @@ _TASKS_PANDAS_META = {
         for n, pt, nt in (("task_index", "int64", "int64"), ("task", "unicode", "object"))
     ],
 }
-
-
-@dataclass(frozen=True)
-class VideoCodec:
-    """Encoder settings; a dataset keeps one codec so that its files can be remuxed together."""
-
-    name: str = "libvpx-vp9"
-    pix_fmt: str = "yuv444p"  # no chroma subsampling: at 64x64, 4:2:0 would leave 32x32 colour
-    options: tuple[tuple[str, str], ...] = (
-        ("crf", "20"),
-        ("b", "0"),  # constant quality
-        ("deadline", "realtime"),
-        ("cpu-used", "8"),
-        ("lag-in-frames", "0"),  # no hidden alt-ref frames: one packet per frame, pts == dts
-        ("g", "30"),  # a key frame every second keeps random access cheap
-    )
 
 
 @dataclass(frozen=True)
@@ -131,7 +97,7 @@ def build_features(image_shapes: dict[str, tuple[int, int, int]], cfg: DatasetCo
             "info": {
                 "video.height": h,
                 "video.width": w,
-                "video.codec": av.codec.Codec(cfg.codec.name, "w").canonical_name,
+                "video.codec": cfg.codec.canonical_name,
                 "video.pix_fmt": cfg.codec.pix_fmt,
                 "video.is_depth_map": False,
                 "video.fps": cfg.fps,
@@ -179,7 +145,7 @@ def _column_stats(frames: pl.DataFrame, features: dict) -> dict[str, dict[str, n
     out = {}
     for key in _numeric_keys(features):
         x = frames[key].to_numpy().astype(np.float64).reshape(len(frames), -1)
-        out[key] = _moments(x, axis=0)
+        out[key] = _moments(x)
     return out
 
 
@@ -206,14 +172,15 @@ def _image_stats(video: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def _moments(x: np.ndarray, axis: int) -> dict[str, np.ndarray]:
+def _moments(x: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-column moments of x[N, D], ignoring NaN."""
     with warnings.catch_warnings():  # an all-missing column (e.g. no board friction) gives NaN, not noise
         warnings.simplefilter("ignore", RuntimeWarning)
         return {
-            "mean": np.nanmean(x, axis=axis),
-            "std": np.nanstd(x, axis=axis),
-            "min": np.nanmin(x, axis=axis),
-            "max": np.nanmax(x, axis=axis),
+            "mean": np.nanmean(x, axis=0),
+            "std": np.nanstd(x, axis=0),
+            "min": np.nanmin(x, axis=0),
+            "max": np.nanmax(x, axis=0),
             "count": np.array([x.shape[0]]),
         }
 
@@ -233,6 +200,11 @@ def aggregate_stats(per_episode: list[dict[str, np.ndarray]]) -> dict[str, np.nd
         "max": np.stack([s["max"] for s in per_episode]).max(axis=0),
         "count": np.array([int(n.sum())]),
     }
+
+
+def _stats_columns(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, list]:
+    """Episode-row columns ``stats/<feature>/<stat>`` for per-episode moments."""
+    return {f"stats/{key}/{stat}": v.tolist() for key, s in stats.items() for stat, v in s.items()}
 
 
 def _stat_dtype(shape: list[int], stat: str) -> pl.DataType:
@@ -303,193 +275,19 @@ def _stats_json(episodes: pl.DataFrame, features: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# video: encode one episode, remux episodes between files, decode one episode
-
-
-def _encode_video(path: Path, frames: np.ndarray, fps: int, codec: VideoCodec) -> None:
-    with av.open(str(path), "w", format="mp4") as out:
-        stream = out.add_stream(codec.name, rate=fps)
-        stream.height, stream.width = frames.shape[1:3]
-        stream.pix_fmt = codec.pix_fmt
-        stream.options = dict(codec.options)
-        for f in frames:
-            out.mux(stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")))
-        out.mux(stream.encode())
-
-
-def _frame_of(t: Fraction | float, fps: int) -> int:
-    return round(t * fps)
-
-
-def _segment_packets(src: av.container.InputContainer, first: int, n: int, fps: int) -> list[av.Packet]:
-    """The n packets of frames [first, first + n); the first must be a key frame."""
-    stream = src.streams.video[0]
-    src.seek(round(Fraction(first, fps) / stream.time_base), stream=stream)
-    packets = []
-    for p in src.demux(stream):
-        if p.pts is None:
-            continue
-        k = _frame_of(p.pts * p.time_base, fps)
-        if k >= first + n:
-            break
-        if k >= first:
-            packets.append(p)
-    frames = [_frame_of(p.pts * p.time_base, fps) for p in packets]
-    if frames != list(range(first, first + n)) or not packets[0].is_keyframe:
-        raise RuntimeError(f"{src.name}: frames {first}..{first + n} are not a key-frame-aligned run")
-    return packets
-
-
-@dataclass
-class _VideoPacker:
-    """Remuxes episode segments, in order, into files of at most ``limit`` bytes."""
-
-    key: str
-    limit: float
-    chunks_size: int
-    fps: int
-    stage: Callable[[str], Path]
-    _out: av.container.OutputContainer | None = None
-    _stream: av.VideoStream | None = None
-    _loc: tuple[int, int] = (0, -1)
-    _frames: int = 0
-    _bytes: int = 0
-
-    def add(self, src: av.container.InputContainer, first: int, n: int) -> tuple[int, int, int]:
-        """Append frames [first, first + n) of ``src``; returns (chunk, file, first frame in file)."""
-        packets = _segment_packets(src, first, n, self.fps)
-        size = sum(p.size for p in packets)
-        if self._out is not None and self._bytes + size > self.limit:
-            self.close()
-        if self._out is None:
-            self._loc = _next_loc(self._loc, self.chunks_size)
-            path = self.stage(
-                VIDEO_PATH.format(video_key=self.key, chunk_index=self._loc[0], file_index=self._loc[1])
-            )
-            self._out = av.open(str(path), "w", format="mp4")
-            self._stream = self._out.add_stream_from_template(src.streams.video[0])
-            self._frames = self._bytes = 0
-        start = self._frames
-        for k, p in enumerate(packets):
-            p.pts = p.dts = round(Fraction(start + k, self.fps) / p.time_base)
-            p.stream = self._stream
-            self._out.mux(p)
-        self._frames += n
-        self._bytes += size
-        return (*self._loc, start)
-
-    def close(self) -> None:
-        if self._out is not None:
-            self._out.close()
-        self._out = None
-
-
-def decode_video(path: str | Path, first: int, n: int, fps: int) -> np.ndarray:
-    """Frames [first, first + n) of an MP4 as uint8[n, H, W, 3] RGB."""
-    with av.open(str(path)) as src:
-        stream = src.streams.video[0]
-        src.seek(round(Fraction(first, fps) / stream.time_base), stream=stream)
-        out = []
-        for frame in src.decode(stream):
-            k = _frame_of(frame.pts * frame.time_base, fps)
-            if k >= first:
-                out.append(frame.to_ndarray(format="rgb24"))
-            if len(out) == n:
-                break
-    if len(out) != n:
-        raise RuntimeError(f"{path}: decoded {len(out)} of {n} frames from frame {first}")
-    return np.stack(out)
-
-
-# ---------------------------------------------------------------------------------------------
-# transactions
-
-
-def _next_loc(loc: tuple[int, int], chunks_size: int) -> tuple[int, int]:
-    chunk, file = loc
-    return (chunk + 1, 0) if file + 1 >= chunks_size else (chunk, file + 1)
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _apply_journal(root: Path) -> None:
-    journal = root / _TRACT / "journal.json"
-    if not journal.exists():
-        return
-    todo = json.loads(journal.read_text())
-    for staged, final in todo["moves"]:
-        if (root / staged).exists():
-            (root / final).parent.mkdir(parents=True, exist_ok=True)
-            os.replace(root / staged, root / final)
-    for rel in todo["deletes"]:
-        path = root / rel
-        path.unlink(missing_ok=True)
-        with contextlib.suppress(OSError):  # keep non-empty directories
-            path.parent.rmdir()
-    journal.unlink()
-
-
-def _recover(root: Path) -> None:
-    _apply_journal(root)
-    shutil.rmtree(root / _TRACT / "staging", ignore_errors=True)
-
-
-@contextlib.contextmanager
-def _locked(root: Path) -> Iterator[None]:
-    """Exclusive lock on the dataset, with recovery of any interrupted transaction."""
-    (root / _TRACT).mkdir(parents=True, exist_ok=True)
-    with open(root / _TRACT / "lock", "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            _recover(root)
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-class _Transaction:
-    """Stages files under .tract/staging/<id>/ and commits them with one journal rename."""
-
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self.dir = root / _TRACT / "staging" / uuid.uuid4().hex
-        self.dir.mkdir(parents=True)
-        self.moves: list[tuple[Path, str]] = []
-        self.deletes: list[str] = []
-
-    def stage(self, final: str) -> Path:
-        """A fresh path to write the new content of ``final`` (relative to the root) to."""
-        path = self.dir / f"{len(self.moves):06d}{Path(final).suffix}"
-        self.moves.append((path, final))
-        return path
-
-    def write_json(self, final: str, obj: dict) -> None:
-        self.stage(final).write_text(json.dumps(obj, indent=4))
-
-    def commit(self) -> None:
-        targets = {final for _, final in self.moves}
-        for path, _ in self.moves:
-            _fsync(path)
-        journal = {
-            "moves": [[str(p.relative_to(self.root)), final] for p, final in self.moves],
-            "deletes": sorted(set(self.deletes) - targets),
-        }
-        tmp = self.root / _TRACT / "journal.json.tmp"
-        tmp.write_text(json.dumps(journal))
-        _fsync(tmp)
-        os.replace(tmp, self.root / _TRACT / "journal.json")
-        _apply_journal(self.root)
-        shutil.rmtree(self.dir, ignore_errors=True)
-
-
-# ---------------------------------------------------------------------------------------------
 # metadata
+
+
+def _next_loc(last: dict | None, stream: str, chunks_size: int) -> tuple[int, int]:
+    """(chunk_index, file_index) of the file after episode row ``last``'s in ``stream`` ("data/", ...)."""
+    k = last[stream + "chunk_index"] * chunks_size + last[stream + "file_index"] + 1 if last else 0
+    return divmod(k, chunks_size)
+
+
+def _staged_file(tx: Transaction, template: str, k: int, chunks_size: int, **fields: str) -> Path:
+    """Staged path of the k-th file of a stream written from scratch, ``chunks_size`` files per chunk."""
+    chunk, file = divmod(k, chunks_size)
+    return tx.stage(template.format(chunk_index=chunk, file_index=file, **fields))
 
 
 def _video_keys(features: dict) -> list[str]:
@@ -541,7 +339,7 @@ class _Meta:
             out.update(self.video_file(row, k) for k in _video_keys(self.features))
         return out
 
-    def stage(self, tx: _Transaction) -> None:
+    def stage(self, tx: Transaction) -> None:
         """Stage info, stats, tasks and episodes for the current tables."""
         n_frames = int(self.episodes["length"].sum()) if len(self.episodes) else 0
         n_eps = len(self.episodes)
@@ -616,10 +414,7 @@ def _episode_row(ep: Episode, features: dict, frames: pl.DataFrame) -> dict:
     stats = _column_stats(frames, features)
     for cam, video in ep.images.items():
         stats[IMAGE_PREFIX + cam] = _image_stats(video)
-    for key, s in stats.items():
-        for stat, v in s.items():
-            row[f"stats/{key}/{stat}"] = v.tolist()
-    return row
+    return row | _stats_columns(stats)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -639,22 +434,17 @@ class LeRobotWriter:
         if self.root.exists() and not self.root.is_dir():
             raise UsageError(f"{self.root} is a file, not a dataset directory")
         if self.root.is_dir() and not is_dataset(self.root):
-            stray = [p.name for p in self.root.iterdir() if p.name != _TRACT]
+            stray = [p.name for p in self.root.iterdir() if p.name != TRACT_DIR]
             if stray:
                 raise UsageError(
                     f"{self.root} is not empty and is not a LeRobot v3.0 dataset; refusing to write"
                 )
 
     @contextlib.contextmanager
-    def _transaction(self) -> Iterator[tuple[_Transaction, _Meta | None]]:
-        """Lock, recover, load the committed metadata; staged files of a failed call are dropped."""
-        self.root.mkdir(parents=True, exist_ok=True)
-        with _locked(self.root):
-            tx = _Transaction(self.root)
-            try:
-                yield tx, (_Meta.load(self.root) if is_dataset(self.root) else None)
-            finally:
-                shutil.rmtree(tx.dir, ignore_errors=True)
+    def _transaction(self) -> Iterator[tuple[Transaction, _Meta | None]]:
+        """A transaction on the dataset with its committed metadata (None while there is no dataset)."""
+        with transaction(self.root) as tx:
+            yield tx, (_Meta.load(self.root) if is_dataset(self.root) else None)
 
     def append(self, ep: Episode) -> int:
         """Add one episode (committed atomically); returns its episode_index."""
@@ -680,7 +470,7 @@ class LeRobotWriter:
             self._append(tx, meta, ep)
             return len(meta.episodes) - 1
 
-    def _append(self, tx: _Transaction, meta: _Meta, ep: Episode) -> None:
+    def _append(self, tx: Transaction, meta: _Meta, ep: Episode) -> None:
         fps = meta.info["fps"]
         if ep.task not in meta.tasks["task"].to_list():
             meta.tasks = pl.concat(
@@ -689,7 +479,7 @@ class LeRobotWriter:
         task_index = meta.tasks.filter(pl.col("task") == ep.task)["task_index"][0]
         episode_index = len(meta.episodes)
         index_from = int(meta.episodes["length"].sum()) if episode_index else 0
-        last = meta.episodes.tail(1).to_dicts()
+        last = meta.episodes.row(-1, named=True) if episode_index else None
         frames = _frame_table(ep, episode_index, index_from, task_index, fps)
         row = _episode_row(ep, meta.features, frames) | {
             "episode_index": episode_index,
@@ -697,20 +487,14 @@ class LeRobotWriter:
             "dataset_to_index": index_from + len(ep),
         }
         chunks = meta.info["chunks_size"]
-        prev = (last[0]["data/chunk_index"], last[0]["data/file_index"]) if last else (0, -1)
-        row["data/chunk_index"], row["data/file_index"] = _next_loc(prev, chunks)
+        row["data/chunk_index"], row["data/file_index"] = _next_loc(last, "data/", chunks)
         frames.write_parquet(tx.stage(meta.data_file(row)))
         for key in _video_keys(meta.features):
             k = f"videos/{key}/"
-            prev = (last[0][k + "chunk_index"], last[0][k + "file_index"]) if last else (0, -1)
-            row[k + "chunk_index"], row[k + "file_index"] = _next_loc(prev, chunks)
+            row[k + "chunk_index"], row[k + "file_index"] = _next_loc(last, k, chunks)
             row[k + "from_timestamp"], row[k + "to_timestamp"] = 0.0, len(ep) / fps
-            _encode_video(
-                tx.stage(meta.video_file(row, key)),
-                ep.images[key.removeprefix(IMAGE_PREFIX)],
-                fps,
-                self.cfg.codec,
-            )
+            video = ep.images[key.removeprefix(IMAGE_PREFIX)]
+            encode_video(tx.stage(meta.video_file(row, key)), video, fps, self.cfg.codec)
         meta.episodes = pl.concat([meta.episodes, pl.DataFrame([row], schema=meta.episodes.schema)])
         meta.stage(tx)
         tx.commit()
@@ -733,7 +517,7 @@ class LeRobotWriter:
                 return  # already one file per stream
             self._rewrite(tx, meta, list(range(len(meta.episodes))))
 
-    def _rewrite(self, tx: _Transaction, meta: _Meta, keep: list[int]) -> None:
+    def _rewrite(self, tx: Transaction, meta: _Meta, keep: list[int]) -> None:
         info, fps, chunks = meta.info, meta.info["fps"], meta.info["chunks_size"]
         old = meta.episodes.to_dicts()
         rows = [dict(old[i]) for i in keep]
@@ -749,52 +533,34 @@ class LeRobotWriter:
                 episode_index=pl.lit(new_i, pl.Int64),
                 index=pl.int_range(index_from, index_from + len(t), dtype=pl.Int64),
             )
-            for key, s in _column_stats(t, meta.features).items():
-                for stat, v in s.items():
-                    row[f"stats/{key}/{stat}"] = v.tolist()
-            row |= {
+            row |= _stats_columns(_column_stats(t, meta.features)) | {
                 "episode_index": new_i,
                 "dataset_from_index": index_from,
                 "dataset_to_index": index_from + len(t),
             }
             tables.append(t)
             index_from += len(t)
-        loc, batch, size = (0, -1), [], 0.0
-        limit = info["data_files_size_in_mb"] * _MB
+        files: list[list[pl.DataFrame]] = []
+        limit, size = info["data_files_size_in_mb"] * _MB, 0.0
         for row, t in zip(rows, tables, strict=True):
-            if batch and size + t.estimated_size() > limit:
-                pl.concat(batch).write_parquet(
-                    tx.stage(DATA_PATH.format(chunk_index=loc[0], file_index=loc[1]))
-                )
-                batch, size = [], 0.0
-            if not batch:
-                loc = _next_loc(loc, chunks)
-            batch.append(t)
+            if not files or size + t.estimated_size() > limit:
+                files.append([])
+                size = 0.0
+            files[-1].append(t)
             size += t.estimated_size()
-            row["data/chunk_index"], row["data/file_index"] = loc
-        if batch:
-            pl.concat(batch).write_parquet(tx.stage(DATA_PATH.format(chunk_index=loc[0], file_index=loc[1])))
+            row["data/chunk_index"], row["data/file_index"] = divmod(len(files) - 1, chunks)
+        for k, batch in enumerate(files):
+            pl.concat(batch).write_parquet(_staged_file(tx, DATA_PATH, k, chunks))
         # videos: lossless remux of each episode's packets
         for key in _video_keys(meta.features):
-            packer = _VideoPacker(key, info["video_files_size_in_mb"] * _MB, chunks, fps, tx.stage)
-            opened: dict[str, av.container.InputContainer] = {}
-            try:
+            new_file = partial(_staged_file, tx, VIDEO_PATH, chunks_size=chunks, video_key=key)
+            with VideoPacker(info["video_files_size_in_mb"] * _MB, fps, new_file) as packer:
                 for row in rows:
-                    path = meta.video_file(row, key)
-                    if path not in opened:
-                        opened[path] = av.open(str(self.root / path))
-                    first = _frame_of(row[f"videos/{key}/from_timestamp"], fps)
-                    chunk, file, start = packer.add(opened[path], first, row["length"])
-                    row |= {
-                        f"videos/{key}/chunk_index": chunk,
-                        f"videos/{key}/file_index": file,
-                        f"videos/{key}/from_timestamp": start / fps,
-                        f"videos/{key}/to_timestamp": (start + row["length"]) / fps,
-                    }
-            finally:
-                packer.close()
-                for c in opened.values():
-                    c.close()
+                    first = frame_of(row[f"videos/{key}/from_timestamp"], fps)
+                    k, start = packer.add(self.root / meta.video_file(row, key), first, row["length"])
+                    row[f"videos/{key}/chunk_index"], row[f"videos/{key}/file_index"] = divmod(k, chunks)
+                    row[f"videos/{key}/from_timestamp"] = start / fps
+                    row[f"videos/{key}/to_timestamp"] = (start + row["length"]) / fps
         tx.deletes.extend(meta.files())
         meta.episodes = pl.DataFrame(rows, schema=meta.episodes.schema)
         meta.stage(tx)
@@ -812,10 +578,8 @@ class LeRobotDataset:
         self.root = Path(root)
         if not is_dataset(self.root):
             raise UsageError(f"{self.root} is not a LeRobot v3.0 dataset (no meta/info.json of that version)")
-        if (self.root / _TRACT).is_dir():
-            with _locked(self.root):
-                meta = _Meta.load(self.root)
-        else:
+        # a dataset written by tract may hold an interrupted transaction: roll it forward first
+        with locked(self.root) if (self.root / TRACT_DIR).is_dir() else contextlib.nullcontext():
             meta = _Meta.load(self.root)
         self._meta = meta
         self.info: dict = meta.info
@@ -873,7 +637,7 @@ class LeRobotDataset:
         """Decoded frames of one camera for one episode, uint8[T, H, W, 3] RGB."""
         row = self._row(episode_index)
         key = IMAGE_PREFIX + camera
-        first = _frame_of(row[f"videos/{key}/from_timestamp"], self.fps)
+        first = frame_of(row[f"videos/{key}/from_timestamp"], self.fps)
         return decode_video(self.root / self._meta.video_file(row, key), first, row["length"], self.fps)
 
     def episode(self, episode_index: int) -> Episode:
