@@ -1,0 +1,338 @@
+"""The FastAPI app: the dashboard page, and a JSON API (OpenAPI at /docs) over the live session.
+
+Requests are validated by pydantic models (unknown fields refused) and answer 4xx with a one-line
+reason: 422 malformed input, 400 a bad choice (unknown checkpoint), 404 unknown recording or
+result, 409 a request the run's state does not allow (step while running), 504 the sim thread did
+not answer in time. Control requests are serialised by the session: each runs in the sim thread between
+two ticks. Nothing here computes telemetry; it reports the TickRecords the loop produced.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
+from app.rerun_viewer import RerunViewer
+from app.session import InvalidRequest, RunConfig, Session, Speed, State, Status
+from tract_core.errors import UsageError
+
+STATIC = Path(__file__).resolve().parent.parent / "web_static"
+Variant = StrEnum("Variant", {v: v for v in VARIANTS})  # the runtime's six, as an OpenAPI enum
+Friction = StrEnum("Friction", {f: f for f in FRICTIONS})
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")]
+_RECORDING = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.rrd$")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RunIn(_Strict):
+    variant: Variant = Variant.TF
+    checkpoint: Name | None = Field(
+        None, description="a name from GET /api/checkpoints (default: the variant's)"
+    )
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    friction: Friction = Friction.nominal
+
+
+class StartIn(RunIn):
+    paused: bool = Field(False, description="reset and wait at the first tick instead of running")
+
+
+class ResetIn(_Strict):
+    """Fields left out keep the current run's value."""
+
+    variant: Variant | None = None
+    checkpoint: Name | None = None
+    seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    friction: Friction | None = None
+
+
+class StepIn(_Strict):
+    n: int = Field(1, ge=1, le=900, description="ticks to run, then stay paused")
+
+
+class SpeedIn(_Strict):
+    speed: Speed
+
+
+class StatusOut(BaseModel):
+    state: State
+    variant: str
+    checkpoint: str | None
+    seed: int
+    friction: str
+    speed: Speed
+    tick: int
+    sim_time: float
+    tick_rate: float
+    reason: str | None
+    recording: str | None
+
+    @classmethod
+    def of(cls, st: Status) -> StatusOut:
+        r = st.run
+        return cls(
+            state=st.state,
+            variant=r.variant,
+            checkpoint=r.checkpoint,
+            seed=r.seed,
+            friction=r.friction,
+            speed=st.speed,
+            tick=st.tick,
+            sim_time=st.sim_time,
+            tick_rate=st.tick_rate,
+            reason=st.reason,
+            recording=st.recording,
+        )
+
+
+class TelemetryOut(BaseModel):
+    tick: int
+    time_s: float
+    variant: str
+    epoch: int
+    transition_seq: int
+    transition: bool
+    scalars: dict[str, float | None] = Field(description="TickRecord.scalars(), NaN as null")
+    gamma: list[float] | None
+    events: list[str]
+
+
+class CheckpointOut(BaseModel):
+    name: str
+    arch: str | None
+
+
+class VariantOut(BaseModel):
+    name: str
+    arch: str
+
+
+class RecordingOut(BaseModel):
+    name: str
+    size_bytes: int
+    modified: float
+
+
+class ViewerOut(BaseModel):
+    recording: str
+    url: str
+
+
+class ResultOut(BaseModel):
+    name: str
+    modified: float
+    content: dict | list
+
+
+class ConfigOut(BaseModel):
+    viser_port: int
+    variants: list[str]
+
+
+def create_app(
+    session: Session,
+    catalog: Catalog,
+    *,
+    viser_port: int,
+    recordings: Path = Path("recordings"),
+    results: Path = Path("results"),
+    viewer: RerunViewer | None = None,
+) -> FastAPI:
+    app = FastAPI(
+        title="tract dashboard",
+        summary="Live TRACT wiping simulation: session control, recordings and results",
+        version="0.1.0",
+    )
+    viewer = viewer or RerunViewer()
+    app.state.viewer = viewer
+    _errors(app)
+
+    def status() -> StatusOut:
+        return StatusOut.of(session.status)
+
+    def _check_checkpoint(run: RunConfig) -> None:
+        if run.checkpoint is not None:
+            catalog.resolve(run)  # 400 with the available names, before the sim thread is bothered
+
+    @app.get("/api/config", response_model=ConfigOut, tags=["dashboard"])
+    def config() -> ConfigOut:
+        """What the page needs: the viser port (same host as this server) and the variants."""
+        return ConfigOut(viser_port=viser_port, variants=list(VARIANTS))
+
+    @app.get("/api/session", response_model=StatusOut, tags=["session"])
+    def get_session() -> StatusOut:
+        return status()
+
+    @app.post("/api/session/start", response_model=StatusOut, tags=["session"])
+    def start(body: StartIn | None = None) -> StatusOut:
+        """Start a fresh episode (a new recording); rebuilds the loop if variant or checkpoint changed."""
+        body = body or StartIn()
+        run = RunConfig(str(body.variant), body.checkpoint, body.seed, str(body.friction))
+        _check_checkpoint(run)
+        session.start(run, paused=body.paused)
+        return status()
+
+    @app.post("/api/session/pause", response_model=StatusOut, tags=["session"])
+    def pause() -> StatusOut:
+        session.pause()
+        return status()
+
+    @app.post("/api/session/resume", response_model=StatusOut, tags=["session"])
+    def resume() -> StatusOut:
+        session.resume()
+        return status()
+
+    @app.post("/api/session/step", response_model=StatusOut, tags=["session"])
+    def step(body: StepIn | None = None) -> StatusOut:
+        """Run n ticks of a paused run and return when they are done."""
+        body = body or StepIn()
+        session.step(body.n)
+        return status()
+
+    @app.post("/api/session/reset", response_model=StatusOut, tags=["session"])
+    def reset(body: ResetIn | None = None) -> StatusOut:
+        """A fresh episode, paused at its first tick, with the given changes to the current run."""
+        body = body or ResetIn()
+        cur = session.status.run
+        run = RunConfig(
+            variant=str(body.variant or cur.variant),
+            checkpoint=body.checkpoint if body.checkpoint is not None else cur.checkpoint,
+            seed=body.seed if body.seed is not None else cur.seed,
+            friction=str(body.friction or cur.friction),
+        )
+        _check_checkpoint(run)
+        session.reset(run)
+        return status()
+
+    @app.put("/api/session/speed", response_model=StatusOut, tags=["session"])
+    def speed(body: SpeedIn) -> StatusOut:
+        """realtime: sim time follows wall time; max: as fast as the machine allows."""
+        session.set_speed(body.speed)
+        return status()
+
+    @app.get("/api/telemetry/latest", response_model=TelemetryOut | None, tags=["session"])
+    def telemetry() -> TelemetryOut | None:
+        """The last TickRecord of the current run (null before its first tick)."""
+        rec = session.latest
+        if rec is None:
+            return None
+        return TelemetryOut(
+            tick=rec.tick,
+            time_s=rec.time_s,
+            variant=rec.variant,
+            epoch=rec.epoch,
+            transition_seq=rec.transition_seq,
+            transition=rec.transition,
+            scalars={k: (v if math.isfinite(v) else None) for k, v in rec.scalars().items()},
+            gamma=None if rec.gamma is None else [float(g) for g in rec.gamma],
+            events=list(rec.events),
+        )
+
+    @app.get("/api/variants", response_model=list[VariantOut], tags=["catalog"])
+    def variants() -> list[VariantOut]:
+        return [VariantOut(name=v, arch=ARCH_FOR_VARIANT[v]) for v in VARIANTS]
+
+    @app.get("/api/checkpoints", response_model=list[CheckpointOut], tags=["catalog"])
+    def checkpoints() -> list[CheckpointOut]:
+        return [CheckpointOut(name=n, arch=catalog.arch(p)) for n, p in sorted(catalog.checkpoints().items())]
+
+    @app.get("/api/recordings", response_model=list[RecordingOut], tags=["recordings"])
+    def list_recordings() -> list[RecordingOut]:
+        """Every .rrd in the recordings directory, newest first."""
+        files = sorted(recordings.glob("*.rrd"), key=lambda p: p.stat().st_mtime, reverse=True)
+        stats = [(p.name, p.stat()) for p in files]
+        return [RecordingOut(name=n, size_bytes=st.st_size, modified=st.st_mtime) for n, st in stats]
+
+    def recording(name: str) -> Path:
+        path = recordings / name
+        if not _RECORDING.match(name) or not path.is_file():
+            raise HTTPException(404, f"no recording named {name!r}")
+        return path
+
+    @app.get("/api/recordings/{name}", tags=["recordings"], response_class=FileResponse)
+    def download(name: str) -> FileResponse:
+        return FileResponse(recording(name), media_type="application/octet-stream", filename=name)
+
+    @app.post("/api/recordings/{name}/viewer", response_model=ViewerOut, tags=["recordings"])
+    def open_viewer(name: str) -> ViewerOut:
+        """Serve the recording in rerun's web viewer (127.0.0.1 only) and return its URL."""
+        path = recording(name)
+        return ViewerOut(recording=name, url=viewer.open(path))
+
+    @app.get("/api/results", response_model=list[str], tags=["results"])
+    def list_results() -> list[str]:
+        """JSON result files under the results directory, newest first."""
+        return [str(p.relative_to(results)) for p in _result_files(results)]
+
+    @app.get("/api/results/latest", response_model=ResultOut, tags=["results"])
+    def latest_result() -> ResultOut:
+        """The newest JSON result file (e.g. the evaluation's Table I)."""
+        files = _result_files(results)
+        if not files:
+            raise HTTPException(404, f"no results yet under {results}/ (run `tract eval`)")
+        path = files[0]
+        try:
+            content = json.loads(path.read_text())
+        except ValueError as exc:
+            raise HTTPException(500, f"{path.name} is not valid JSON: {exc}") from exc
+        return ResultOut(name=str(path.relative_to(results)), modified=path.stat().st_mtime, content=content)
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(STATIC / "index.html")
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    return app
+
+
+def _result_files(results: Path) -> list[Path]:
+    if not results.is_dir():
+        return []
+    return sorted(results.rglob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def _errors(app: FastAPI) -> None:
+    def reply(status: int, message: str) -> JSONResponse:
+        return JSONResponse({"detail": message}, status_code=status)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        parts = []
+        for err in exc.errors():
+            where = ".".join(str(p) for p in err["loc"] if p != "body") or "body"
+            parts.append(f"{where}: {err['msg']}")
+        return reply(422, "; ".join(parts))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail
+        if exc.status_code == 404 and detail == "Not Found":
+            detail = f"not found: {request.url.path}"
+        return reply(exc.status_code, str(detail))
+
+    @app.exception_handler(UsageError)
+    async def usage(_: Request, exc: UsageError) -> JSONResponse:
+        return reply(400, str(exc))
+
+    @app.exception_handler(InvalidRequest)
+    async def conflict(_: Request, exc: InvalidRequest) -> JSONResponse:
+        return reply(409, str(exc))
+
+    @app.exception_handler(TimeoutError)
+    async def timeout(_: Request, exc: TimeoutError) -> JSONResponse:
+        return reply(504, f"the simulation did not answer in time: {exc}")

@@ -1,0 +1,393 @@
+"""The live run: one sim thread drives a control loop; every control request is a command it runs.
+
+Requests (start, pause, resume, step, reset, speed) are queued and executed by the sim thread
+between two ticks, so they are serialised with each other and with the physics, and a request
+takes effect at the next tick boundary. The thread hands each :class:`TickRecord` to the listeners
+(viser scene and plots) and to the run's :class:`~tract_core.rerun_log.RunRecorder`. A loop that
+raises, diverges or produces a non-finite pose ends its run with a reason; the session (and the
+server around it) keeps going.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+import numpy as np
+
+from tract_core.rerun_log import RecorderConfig, RunRecorder, default_path
+from tract_core.telemetry import TickRecord
+
+T = TypeVar("T")
+
+
+class Loop(Protocol):
+    """What the session drives: the runtime's ``ControlLoop`` or anything with its surface.
+
+    ``env`` is a :class:`~tract_core.sim.env.WipeEnv` (``model``, ``data``, ``dirt_version``,
+    ``render_board()``, ``close()``); the dashboard draws it, never steps it. The session owns the
+    loop: it closes the env from the sim thread when the loop is replaced or the session closes.
+    """
+
+    env: Any
+    done: bool
+    done_reason: str | None
+
+    def reset(self, seed: int, friction: str) -> Any: ...
+    def tick(self) -> TickRecord: ...
+
+
+class Listener(Protocol):
+    """Called from the sim thread: keep it cheap, it is part of every tick."""
+
+    def begin(self, loop: Loop, run: RunConfig) -> None: ...  # a run starts (after the loop's reset)
+    def tick(self, loop: Loop, rec: TickRecord) -> None: ...
+    def end(self, loop: Loop | None, status: Status) -> None: ...  # the run ended, failed or did not start
+
+
+class State(StrEnum):
+    IDLE = "idle"  # no run yet
+    RUNNING = "running"
+    PAUSED = "paused"
+    ENDED = "ended"  # the episode finished (terminated or truncated)
+    FAILED = "failed"  # the loop raised, diverged or produced non-finite values
+
+
+class Speed(StrEnum):
+    REALTIME = "realtime"
+    MAX = "max"  # as fast as possible
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    variant: str = "TF"
+    checkpoint: str | None = None
+    seed: int = 0
+    friction: str = "nominal"
+
+
+@dataclass(frozen=True)
+class Status:
+    state: State = State.IDLE
+    run: RunConfig = field(default_factory=RunConfig)
+    speed: Speed = Speed.REALTIME
+    tick: int = -1
+    sim_time: float = 0.0
+    reason: str | None = None  # why the run ended or failed, or why a start failed
+    recording: str | None = None  # file name under the recordings directory
+    tick_rate: float = 0.0  # achieved ticks per wall-clock second, over the last 30 ticks
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    recordings: Path = Path("recordings")
+    record: bool = True
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    realtime_factor: float = 1.0
+    request_timeout: float = 180.0  # [s] a request waits this long for the sim thread (loop builds included)
+
+
+LoopFactory = Callable[[RunConfig], Loop]
+
+
+@dataclass
+class Costs:
+    """Sim-thread seconds spent per part, and how many ticks they cover (``tract bench serve``)."""
+
+    parts: tuple[str, ...]
+    ticks: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def add(self, part: str, seconds: float) -> None:
+        self.seconds[part] = self.seconds.get(part, 0.0) + seconds
+
+    def per_tick_ms(self) -> dict[str, float]:
+        return {k: 1e3 * self.seconds.get(k, 0.0) / max(self.ticks, 1) for k in self.parts}
+
+    def clear(self) -> None:
+        self.ticks = 0
+        self.seconds.clear()
+
+
+class Session:
+    """Owns the sim thread. Public methods block until the sim thread has applied them."""
+
+    def __init__(
+        self,
+        factory: LoopFactory,
+        config: SessionConfig | None = None,
+        listeners: Sequence[Listener] = (),
+    ) -> None:
+        self.config = config or SessionConfig()
+        self._factory = factory
+        self._listeners = list(listeners)
+        self._commands: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
+        self._status = Status()
+        self._loop: Loop | None = None
+        self._loop_key: tuple[str, str | None] | None = None
+        self._recorder: RunRecorder | None = None
+        self._latest: TickRecord | None = None
+        self._steps = 0  # ticks still to run while paused
+        self._deadline = 0.0  # wall-clock time of the next tick in real-time mode
+        self._anchor = (0.0, 0.0)  # (wall, sim) times that real-time pacing counts from
+        self._walls: deque[float] = deque(maxlen=31)  # wall times of the last ticks, for tick_rate
+        self._step_done: Future = Future()
+        self._closed = False
+        self.costs = Costs(parts=("loop", "rerun", "board_render", "listeners"))
+        self._thread = threading.Thread(target=self._run, name="tract-sim", daemon=True)
+        self._thread.start()
+
+    # ---------------------------------------------------------------- requests
+    @property
+    def status(self) -> Status:
+        return self._status
+
+    @property
+    def latest(self) -> TickRecord | None:
+        return self._latest
+
+    def add_listener(self, listener: Listener) -> None:
+        self._call(lambda: self._listeners.append(listener))
+
+    def start(self, run: RunConfig, paused: bool = False) -> Status:
+        """(Re)build the loop if variant or checkpoint changed, reset it, start a new recording."""
+        return self._call(lambda: self._start(run, paused))
+
+    def reset(self, run: RunConfig | None = None) -> Status:
+        """A fresh episode with ``run`` (default: the current settings), paused at its first tick."""
+        return self._call(lambda: self._start(run or self._status.run, paused=True))
+
+    def pause(self) -> Status:
+        return self._call(lambda: self._set_state(State.PAUSED, from_states=(State.RUNNING,)))
+
+    def resume(self) -> Status:
+        return self._call(lambda: self._set_state(State.RUNNING, from_states=(State.PAUSED,)))
+
+    def step(self, n: int = 1) -> Status:
+        """Run ``n`` ticks from a paused run, then stay paused; returns after the last one."""
+        done: Future = Future()
+        self._call(lambda: self._queue_steps(n, done))
+        done.result(timeout=self.config.request_timeout + n)
+        return self._status
+
+    def set_speed(self, speed: Speed) -> Status:
+        return self._call(lambda: self._set_speed(Speed(speed)))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._call(self._shutdown)
+        self._thread.join(timeout=10.0)
+
+    # ---------------------------------------------------------------- sim thread
+    def _call(self, fn: Callable[[], T]) -> T:
+        if self._closed:
+            raise RuntimeError("session is closed")
+        fut: Future = Future()
+        self._commands.put((fn, fut))
+        return fut.result(timeout=self.config.request_timeout)
+
+    def _run(self) -> None:
+        while not self._closed:
+            self._drain(self._wait_time())
+            if self._closed:
+                break
+            if self._due():
+                self._tick()
+
+    def _due(self) -> bool:
+        st = self._status
+        if self._steps > 0:
+            return True
+        if st.state is not State.RUNNING:
+            return False
+        return st.speed is Speed.MAX or time.perf_counter() >= self._deadline
+
+    def _wait_time(self) -> float | None:
+        """How long to wait for a request before the next tick (None: until one arrives)."""
+        st = self._status
+        if st.state is State.RUNNING:
+            if st.speed is Speed.MAX:
+                return 0.0
+            return max(0.0, self._deadline - time.perf_counter())
+        return 0.0 if self._steps > 0 else None
+
+    def _drain(self, timeout: float | None) -> None:
+        try:
+            item = self._commands.get(timeout=timeout) if timeout != 0.0 else self._commands.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            fn, fut = item
+            try:
+                fut.set_result(fn())
+            except Exception as exc:  # a bad request must not take the sim thread down
+                fut.set_exception(exc)
+            try:
+                item = self._commands.get_nowait()
+            except queue.Empty:
+                return
+
+    def _tick(self) -> None:
+        loop, costs = self._loop, self.costs
+        assert loop is not None
+        try:
+            t0 = time.perf_counter()
+            rec = loop.tick()
+            t1 = time.perf_counter()
+            costs.add("loop", t1 - t0)
+            bad = _non_finite(rec)
+            if bad:
+                raise FloatingPointError(f"non-finite {bad} at tick {rec.tick}")
+            self._latest = rec
+            if self._recorder is not None:
+                board = loop.env.render_board() if self._recorder.board_due(rec.tick) else None
+                t2 = time.perf_counter()
+                self._recorder.log(rec, board=board)
+                t3 = time.perf_counter()
+                costs.add("board_render", t2 - t1)
+                costs.add("rerun", t3 - t2)
+                t1 = t3
+            for listener in self._listeners:
+                listener.tick(loop, rec)
+            costs.add("listeners", time.perf_counter() - t1)
+            costs.ticks += 1
+        except Exception as exc:
+            self._finish(State.FAILED, f"{type(exc).__name__}: {exc}")
+            return
+        now = time.perf_counter()
+        walls = self._walls
+        walls.append(now)
+        rate = (len(walls) - 1) / (walls[-1] - walls[0]) if len(walls) > 1 else 0.0
+        self._set(tick=rec.tick, sim_time=rec.time_s, tick_rate=rate)
+        self._pace(rec.time_s, now)
+        if self._steps > 0:
+            self._steps -= 1
+            if self._steps == 0:
+                self._step_done.set_result(None)
+        if loop.done:
+            reason = loop.done_reason or "episode finished"
+            self._finish(State.FAILED if reason == "diverged" else State.ENDED, reason)
+
+    def _pace(self, sim_time: float, now: float) -> None:
+        """Real time: show sim time t at wall time anchor + t / factor; rebase rather than burst."""
+        wall0, sim0 = self._anchor
+        self._deadline = wall0 + (sim_time - sim0) / self.config.realtime_factor
+        if self._deadline < now - 0.25:
+            self._rebase(sim_time)
+
+    def _rebase(self, sim_time: float) -> None:
+        self._anchor = (time.perf_counter(), sim_time)
+        self._deadline = self._anchor[0]
+
+    # ---------------------------------------------------------------- commands (sim thread only)
+    def _start(self, run: RunConfig, paused: bool) -> Status:
+        self._close_recording(None)
+        self._steps = 0
+        key = (run.variant, run.checkpoint)
+        try:
+            if self._loop is None or key != self._loop_key:
+                self._drop_loop()
+                self._loop = self._factory(run)
+                self._loop_key = key
+            self._loop.reset(seed=run.seed, friction=run.friction)
+        except Exception as exc:
+            reason = f"could not start {run.variant}: {exc}"
+            self._status = Status(state=State.FAILED, run=run, speed=self._status.speed, reason=reason)
+            self._notify_end()
+            raise
+        recording = None
+        if self.config.record:
+            path = default_path(self.config.recordings, run.variant, run.seed)
+            self._recorder = RunRecorder(path, self.config.recorder)
+            self._recorder.event(f"start {run.variant} seed={run.seed} friction={run.friction}")
+            recording = path.name
+        for listener in self._listeners:
+            listener.begin(self._loop, run)
+        self._latest = None
+        self._rebase(0.0)
+        self._walls.clear()
+        self._status = Status(
+            state=State.PAUSED if paused else State.RUNNING,
+            run=run,
+            speed=self._status.speed,
+            recording=recording,
+        )
+        return self._status
+
+    def _set_state(self, state: State, from_states: tuple[State, ...]) -> Status:
+        if self._status.state not in from_states:
+            raise InvalidRequest(f"cannot go to {state} from {self._status.state}")
+        if state is State.RUNNING:
+            self._rebase(self._status.sim_time)
+            self._walls.clear()
+        return self._set(state=state)
+
+    def _set_speed(self, speed: Speed) -> Status:
+        self._rebase(self._status.sim_time)
+        return self._set(speed=speed)
+
+    def _queue_steps(self, n: int, done: Future) -> None:
+        if self._status.state is not State.PAUSED:
+            raise InvalidRequest(f"step needs a paused run, the session is {self._status.state}")
+        if n < 1:
+            raise InvalidRequest("step count must be >= 1")
+        self._steps = n
+        self._step_done = done
+
+    def _finish(self, state: State, reason: str) -> None:
+        self._close_recording(f"run {state}: {reason}")
+        if self._steps > 0:
+            self._steps = 0
+            self._step_done.set_result(None)
+        self._set(state=state, reason=reason)
+        self._notify_end()
+
+    def _notify_end(self) -> None:
+        for listener in self._listeners:
+            try:
+                listener.end(self._loop, self._status)
+            except Exception as exc:  # the run is over already; keep the reason it ended for
+                self._set(reason=f"{self._status.reason} (and a listener failed: {exc})")
+
+    def _close_recording(self, event: str | None) -> None:
+        if self._recorder is not None:
+            if event:
+                self._recorder.event(event, level="ERROR" if "failed" in event else "INFO")
+            self._recorder.close()
+            self._recorder = None
+
+    def _set(self, **changes: Any) -> Status:
+        self._status = replace(self._status, **changes)
+        return self._status
+
+    def _drop_loop(self) -> None:
+        """Close the env here, in the sim thread: its GL context is current in this thread only."""
+        if self._loop is not None:
+            self._loop.env.close()
+        self._loop, self._loop_key = None, None
+
+    def _shutdown(self) -> None:
+        self._close_recording("server shut down")
+        self._drop_loop()
+        self._closed = True
+
+
+class InvalidRequest(ValueError):
+    """A request that does not fit the session's current state (the API answers 409)."""
+
+
+def _non_finite(rec: TickRecord) -> str | None:
+    for name in ("command", "ee_pose", "attractor_pose"):
+        v = getattr(rec, name)
+        if v is not None and not np.all(np.isfinite(v)):
+            return name
+    return None

@@ -1,0 +1,134 @@
+"""One dashboard process: viser, the session and its listeners, the FastAPI app, uvicorn.
+
+Both ports are checked by binding them before anything starts, and viser's port is verified after
+it started (``ViserServer`` silently moves to the next free port otherwise): a taken port is a
+one-line :class:`~tract_core.errors.UsageError`, never a move. The FastAPI socket is bound here
+and handed to uvicorn, so nothing can take it in between.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import uvicorn
+import viser
+
+from app.gui import ControlPanel
+from app.live import LiveConfig, LiveView
+from app.loops import Catalog
+from app.rerun_viewer import RerunViewer
+from app.server import create_app
+from app.session import LoopFactory, RunConfig, Session, SessionConfig, Speed
+from tract_core.errors import UsageError
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    viser_port: int = 8080
+    run: RunConfig = field(default_factory=RunConfig)
+    autostart: bool = True
+    speed: Speed = Speed.REALTIME
+    results: Path = Path("results")
+    session: SessionConfig = field(default_factory=SessionConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
+
+
+def bind(host: str, port: int, flag: str) -> socket.socket:
+    """A listening socket on (host, port), or a UsageError naming the flag that changes it."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is free; a listener is not
+    try:
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        reason = exc.strerror or str(exc)
+        raise UsageError(f"cannot listen on {host}:{port} ({reason}); choose another with {flag}") from exc
+    return sock
+
+
+def start_viser(host: str, port: int) -> viser.ViserServer:
+    bind(host, port, "--viser-port").close()
+    server = viser.ViserServer(host=host, port=port, label="tract", verbose=False)
+    if server.get_port() != port:  # taken between the check and viser's bind
+        moved = server.get_port()
+        server.stop()
+        raise UsageError(f"viser port {port} on {host} is taken (viser moved to {moved}); use --viser-port")
+    return server
+
+
+class Stack:
+    """Everything ``tract serve`` runs; ``close()`` stops it all (the sim thread, viser, rerun)."""
+
+    def __init__(self, config: ServeConfig, factory: LoopFactory, catalog: Catalog | None = None) -> None:
+        self.config = c = config
+        self.catalog = catalog or Catalog()
+        self._sock = bind(c.host, c.port, "--port")
+        try:
+            self.viser = start_viser(c.host, c.viser_port)
+        except Exception:
+            self._sock.close()
+            raise
+        self.viser.scene.set_up_direction("+z")
+        # no share button: it would open a tunnel to viser's public relay
+        self.viser.gui.configure_theme(
+            control_layout="fixed", control_width="large", show_share_button=False, show_logo=False
+        )
+        self.viser.initial_camera.position = (1.25, -0.85, 0.75)
+        self.viser.initial_camera.look_at = (0.45, 0.0, 0.12)
+        self.session = Session(factory, c.session)
+        tabs = self.viser.gui.add_tab_group()
+        plots, cameras, run = tabs.add_tab("Plots"), tabs.add_tab("Cameras"), tabs.add_tab("Run")
+        self.live = LiveView(self.viser, plots, cameras, c.live)
+        with run:
+            self.controls = ControlPanel(self.viser, self.session, self.catalog)
+        self.session.add_listener(self.live)
+        self.session.add_listener(self.controls)
+        self.viewer = RerunViewer()
+        self.app = create_app(
+            self.session,
+            self.catalog,
+            viser_port=c.viser_port,
+            recordings=c.session.recordings,
+            results=c.results,
+            viewer=self.viewer,
+        )
+        self._server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="off"))
+        self._thread: threading.Thread | None = None
+        self.session.set_speed(c.speed)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.config.host}:{self.config.port}"
+
+    def autostart(self) -> None:
+        """Start the configured run; a run that cannot start leaves its reason in the status."""
+        with contextlib.suppress(Exception):
+            self.session.start(self.config.run)
+
+    def serve(self) -> None:
+        """Serve until interrupted (blocking)."""
+        self._server.run(sockets=[self._sock])
+
+    def serve_in_thread(self) -> None:
+        self._thread = threading.Thread(target=self.serve, name="tract-http", daemon=True)
+        self._thread.start()
+        while not self._server.started:
+            if not self._thread.is_alive():
+                raise RuntimeError("uvicorn did not start")
+            threading.Event().wait(0.02)
+
+    def close(self) -> None:
+        self._server.should_exit = True
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self.session.close()
+        self.viewer.close()
+        self.viser.stop()
+        self._sock.close()

@@ -1,0 +1,144 @@
+"""The JSON API of the real app: validation, session control, recordings, results, rerun viewer."""
+
+from __future__ import annotations
+
+import json
+import time
+import urllib.request
+
+import psutil
+import pytest
+from fastapi.testclient import TestClient
+
+from app.loops import Catalog, control_loop_factory
+from app.server import create_app
+from app.session import Session, SessionConfig
+
+
+@pytest.fixture
+def client(session, tmp_path):
+    app = create_app(
+        session,
+        Catalog(dirs=(tmp_path / "checkpoints",)),
+        viser_port=8080,
+        recordings=session.config.recordings,
+        results=tmp_path / "results",
+    )
+    with TestClient(app) as c:
+        yield c
+    app.state.viewer.close()
+
+
+def test_openapi_documents_every_endpoint(client):
+    paths = client.get("/openapi.json").json()["paths"]
+    for p in (
+        "/api/session",
+        "/api/session/start",
+        "/api/session/pause",
+        "/api/session/resume",
+        "/api/session/step",
+        "/api/session/reset",
+        "/api/session/speed",
+        "/api/telemetry/latest",
+        "/api/variants",
+        "/api/checkpoints",
+        "/api/recordings",
+        "/api/recordings/{name}/viewer",
+        "/api/results/latest",
+    ):
+        assert p in paths, p
+    schema = client.get("/openapi.json").json()["components"]["schemas"]
+    assert schema["Variant"]["enum"] == ["A0", "A1", "TP", "TU", "TR", "TF"]
+    assert client.get("/").status_code == 200 and "viser" in client.get("/").text
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "status", "words"),
+    [
+        ("post", "/api/session/start", {"variant": "T9"}, 422, "variant"),
+        ("post", "/api/session/start", {"seed": -1}, 422, "seed"),
+        ("post", "/api/session/start", {"seed": "zero"}, 422, "seed"),
+        ("post", "/api/session/start", {"friction": "icy"}, 422, "friction"),
+        ("post", "/api/session/start", {"speed": "max"}, 422, "speed"),  # unknown field
+        ("post", "/api/session/start", {"checkpoint": "../../etc"}, 422, "checkpoint"),
+        ("post", "/api/session/start", {"checkpoint": "nope"}, 400, "unknown checkpoint"),
+        ("post", "/api/session/step", {"n": 0}, 422, "n"),
+        ("post", "/api/session/step", {"n": 1}, 409, "paused"),
+        ("put", "/api/session/speed", {"speed": "warp"}, 422, "speed"),
+        ("post", "/api/recordings/..%2Fpyproject.toml/viewer", None, 404, "not found"),
+        ("get", "/api/recordings/..pyproject.toml", None, 404, "no recording"),
+        ("get", "/api/recordings/missing.rrd", None, 404, "no recording"),
+        ("get", "/api/results/latest", None, 404, "no results"),
+    ],
+)
+def test_bad_input_gets_a_clear_4xx(client, method, path, body, status, words):
+    r = client.request(method.upper(), path, json=body)
+    assert r.status_code == status, r.text
+    assert words in r.json()["detail"]
+
+
+def test_malformed_json_is_422(client):
+    r = client.post("/api/session/start", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422
+
+
+def test_session_control_and_telemetry(client):
+    assert client.get("/api/telemetry/latest").json() is None
+    st = client.post("/api/session/start", json={"variant": "TF", "seed": 5, "paused": True}).json()
+    assert (st["state"], st["tick"], st["seed"]) == ("paused", -1, 5)
+    st = client.post("/api/session/step", json={"n": 3}).json()
+    assert st["tick"] == 2
+    t = client.get("/api/telemetry/latest").json()
+    assert t["tick"] == 2 and t["variant"] == "TF" and len(t["gamma"]) == 30
+    assert t["scalars"]["accepted_phase"] == 0 and 0.0 <= t["scalars"]["s"] <= 1.0
+    assert client.put("/api/session/speed", json={"speed": "max"}).json()["speed"] == "max"
+    assert client.post("/api/session/resume").json()["state"] == "running"
+    assert client.post("/api/session/resume").status_code == 409
+    assert client.post("/api/session/pause").json()["state"] == "paused"
+    st = client.post("/api/session/reset", json={"variant": "A0"}).json()
+    assert (st["state"], st["variant"], st["seed"], st["tick"]) == ("paused", "A0", 5, -1)
+    client.post("/api/session/step", json={"n": 2})
+    t = client.get("/api/telemetry/latest").json()
+    assert t["gamma"] is None and t["scalars"]["accepted_phase"] is None  # ACT has no phase, no route
+
+
+def test_recordings_results_and_rerun_viewer(client, tmp_path):
+    client.post("/api/session/start", json={"paused": True})
+    client.post("/api/session/step", json={"n": 5})
+    name = client.get("/api/session").json()["recording"]
+    client.post("/api/session/reset")  # closes that recording
+    listed = [r["name"] for r in client.get("/api/recordings").json()]
+    assert name in listed
+    assert client.get(f"/api/recordings/{name}").content[:4] == b"RRF2"  # rerun's file magic
+    v = client.post(f"/api/recordings/{name}/viewer").json()
+    assert v["url"].startswith("http://127.0.0.1:")
+    with urllib.request.urlopen(v["url"], timeout=10) as page:
+        assert page.status == 200 and b"rerun" in page.read().lower()
+    viewer = psutil.Process(client.app.state.viewer._proc.pid)
+    assert {c.laddr.ip for c in viewer.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN} == {
+        "127.0.0.1"
+    }
+    client.app.state.viewer.close()
+    assert not viewer.is_running()  # the server process itself, not a wrapper that orphans it
+
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "old.json").write_text(json.dumps({"table": "old"}))
+    time.sleep(0.05)
+    (results / "table1.json").write_text(json.dumps({"TF": {"success": "10/10"}}))
+    r = client.get("/api/results/latest").json()
+    assert r["name"] == "table1.json" and r["content"]["TF"]["success"] == "10/10"
+
+
+def test_real_factory_without_checkpoints_refuses_with_reason(tmp_path):
+    catalog = Catalog(dirs=(tmp_path / "none",))
+    s = Session(control_loop_factory(catalog), SessionConfig(recordings=tmp_path))
+    try:
+        app = create_app(s, catalog, viser_port=8080, recordings=tmp_path, results=tmp_path)
+        with TestClient(app) as c:
+            r = c.post("/api/session/start", json={"variant": "TF"})
+            assert r.status_code == 400 and "no tract checkpoint" in r.json()["detail"]
+            st = c.get("/api/session").json()
+            assert st["state"] == "failed" and "no tract checkpoint" in st["reason"]
+    finally:
+        s.close()

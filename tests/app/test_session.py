@@ -1,0 +1,99 @@
+"""The session drives the real ControlLoop from its sim thread; requests apply between ticks."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from standin_loop import stand_in_factory
+
+from app.session import InvalidRequest, RunConfig, Session, SessionConfig, Speed, State
+from tract_core.rerun_log import read_series
+
+
+def wait_for(predicate, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        time.sleep(0.02)
+
+
+def test_step_pause_resume_reset(session):
+    st = session.start(RunConfig(variant="TF", seed=3), paused=True)
+    assert st.state is State.PAUSED and st.tick == -1
+    st = session.step(5)
+    assert st.tick == 4 and session.latest.tick == 4  # exactly five ticks, then still paused
+    assert st.state is State.PAUSED
+    with pytest.raises(InvalidRequest):
+        session.pause()
+    session.set_speed(Speed.MAX)
+    session.resume()
+    wait_for(lambda: session.status.tick >= 30)
+    st = session.pause()
+    assert st.state is State.PAUSED
+    frozen = session.status.tick
+    time.sleep(0.2)
+    assert session.status.tick == frozen
+    session.resume()
+    with pytest.raises(InvalidRequest):
+        session.step(1)  # stepping needs a paused run
+    st = session.reset(RunConfig(variant="A0", seed=4))
+    assert st.state is State.PAUSED and st.tick == -1 and st.run.variant == "A0"
+
+
+def test_recording_holds_what_the_loop_produced(session):
+    session.set_speed(Speed.MAX)
+    st = session.start(RunConfig(variant="TF", seed=1), paused=True)
+    session.step(60)
+    latest = session.latest
+    session.reset()  # closes the recording
+    path = session.config.recordings / st.recording
+    s = read_series(path, "integrator/s")
+    assert s["tick"].to_list() == list(range(60))
+    assert s["scalars"].list.first()[-1] == pytest.approx(latest.s)
+    phases = read_series(path, "phase/accepted")["scalars"].list.first().to_list()
+    assert phases == sorted(phases) and phases[-1] == latest.accepted_phase == 1  # one switch at tick 45
+    gamma = read_series(path, "route/gamma")["scalars"].to_list()
+    assert len(gamma[-1]) == 30 and gamma[-1] == pytest.approx(list(latest.gamma))
+
+
+def test_nan_policy_fails_the_run_and_the_session_recovers(tmp_path):
+    s = Session(stand_in_factory(nan_after=10), SessionConfig(recordings=tmp_path))
+    try:
+        s.set_speed(Speed.MAX)
+        s.start(RunConfig(variant="TR"))
+        wait_for(lambda: s.status.state is not State.RUNNING)
+        st = s.status
+        assert st.state is State.FAILED
+        assert "finite" in st.reason and st.tick == 9
+        text = read_series(tmp_path / st.recording, "events/run")["text"].explode().to_list()
+        assert text[-1].startswith("run failed: ValueError")
+        st = s.start(RunConfig(variant="TR"), paused=True)  # the session keeps working
+        assert s.step(3).tick == 2
+    finally:
+        s.close()
+
+
+def test_factory_error_is_reported(tmp_path):
+    def broken(run):
+        raise ValueError("no such policy")
+
+    s = Session(broken, SessionConfig(recordings=tmp_path))
+    try:
+        with pytest.raises(ValueError):
+            s.start(RunConfig())
+        assert s.status.state is State.FAILED and "no such policy" in s.status.reason
+    finally:
+        s.close()
+
+
+def test_realtime_paces_sim_time_to_the_wall_clock(session):
+    session.set_speed(Speed.REALTIME)
+    session.start(RunConfig(variant="A0"))
+    wait_for(lambda: session.status.tick >= 0)
+    t0, s0 = time.monotonic(), session.status.sim_time
+    time.sleep(1.0)
+    st = session.status
+    elapsed_sim, elapsed_wall = st.sim_time - s0, time.monotonic() - t0
+    assert elapsed_sim <= elapsed_wall + 0.1  # never ahead of the wall clock
