@@ -8,6 +8,7 @@ from pathlib import Path
 from app.loops import FRICTIONS, VARIANTS, Catalog, control_loop_factory
 from app.session import RunConfig, SessionConfig, Speed
 from app.stack import ServeConfig, Stack
+from app.teleop import TeleopAppConfig
 from tract_core.errors import UsageError
 
 
@@ -23,6 +24,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recordings", type=Path, default=Path("recordings"), help="where runs write .rrd")
     parser.add_argument(
         "--results", type=Path, default=Path("results"), help="where `tract eval` wrote results"
+    )
+    parser.add_argument(
+        "--datasets", type=Path, default=Path("data"), help="where teleop saves datasets (default: data/)"
+    )
+    parser.add_argument(
+        "--review-unblinded", action="store_true", help="review page shows variants and telemetry at once"
     )
     parser.add_argument("--no-record", action="store_true", help="do not write .rrd recordings")
     parser.add_argument("--no-autostart", action="store_true", help="wait for a start request")
@@ -49,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
         speed=Speed(args.speed),
         results=args.results,
         session=SessionConfig(recordings=args.recordings, record=not args.no_record),
+        teleop=TeleopAppConfig(datasets=args.datasets),
+        review_blinded=not args.review_unblinded,
     )
     stack = Stack(config, control_loop_factory(catalog), catalog)
     try:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from app.session import Loop, LoopFactory, RunConfig
 from tract_core.errors import UsageError
-from tract_core.runtime import ARCH_FOR_VARIANT, ControlLoop
+from tract_core.runtime import ARCH_FOR_VARIANT
 from tract_core.runtime import VARIANTS as _VARIANTS
 
 VARIANTS: tuple[str, ...] = tuple(_VARIANTS)
@@ -65,13 +65,15 @@ class Catalog:
 
 
 def control_loop_factory(catalog: Catalog) -> LoopFactory:
-    """The runtime's ControlLoop for the run's variant and checkpoint, on a fresh WipeEnv."""
+    """The runtime's ControlLoop for the run's variant and checkpoint (with its fitted Manager and
+    integrator parameters), on a fresh WipeEnv."""
 
     def make(run: RunConfig) -> Loop:
         path = catalog.resolve(run)  # before importing torch: a missing checkpoint answers at once
-        from tract_core.policy.runtime_policy import TractPolicy
-        from tract_core.sim.env import WipeEnv
+        from tract_core.eval.checkpoints import load_policy
+        from tract_core.sim.env import EnvConfig, WipeEnv
 
-        return ControlLoop(WipeEnv(), TractPolicy.from_checkpoint(path), variant=run.variant)
+        loaded = load_policy(path)
+        return loaded.loop(WipeEnv(EnvConfig(image_size=loaded.image_size)), run.variant)
 
     return make

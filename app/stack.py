@@ -21,8 +21,11 @@ from app.gui import ControlPanel
 from app.live import LiveConfig, LiveView
 from app.loops import Catalog
 from app.rerun_viewer import RerunViewer
+from app.review import review_router
 from app.server import create_app
 from app.session import LoopFactory, RunConfig, Session, SessionConfig, Speed
+from app.teleop import Teleop, TeleopAppConfig
+from app.teleop_api import teleop_router
 from tract_core.errors import UsageError
 
 
@@ -37,6 +40,8 @@ class ServeConfig:
     results: Path = Path("results")
     session: SessionConfig = field(default_factory=SessionConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
+    teleop: TeleopAppConfig = field(default_factory=TeleopAppConfig)
+    review_blinded: bool = True
 
 
 def bind(host: str, port: int, flag: str) -> socket.socket:
@@ -82,7 +87,8 @@ class Stack:
         )
         self.viser.initial_camera.position = (1.25, -0.85, 0.75)
         self.viser.initial_camera.look_at = (0.45, 0.0, 0.12)
-        self.session = Session(factory, c.session)
+        self.teleop = Teleop(c.teleop)
+        self.session = Session(self.teleop.factory(factory), c.session)
         tabs = self.viser.gui.add_tab_group()
         plots, cameras, run = tabs.add_tab("Plots"), tabs.add_tab("Cameras"), tabs.add_tab("Run")
         self.live = LiveView(self.viser, plots, cameras, c.live)
@@ -90,6 +96,7 @@ class Stack:
             self.controls = ControlPanel(self.viser, self.session, self.catalog)
         self.session.add_listener(self.live)
         self.session.add_listener(self.controls)
+        self.teleop_panel = self.teleop.attach(self.viser, self.session)
         self.viewer = RerunViewer()
         self.app = create_app(
             self.session,
@@ -98,6 +105,17 @@ class Stack:
             recordings=c.session.recordings,
             results=c.results,
             viewer=self.viewer,
+        )
+        self.app.include_router(teleop_router(self.teleop))
+        recordings = c.session.recordings
+        self.app.include_router(
+            review_router(
+                c.results,
+                recordings,
+                recordings / "reviews.sqlite",
+                blinded=c.review_blinded,
+                viewer=self.viewer,
+            )
         )
         self._server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="off"))
         self._thread: threading.Thread | None = None

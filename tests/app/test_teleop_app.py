@@ -26,8 +26,7 @@ from standin_loop import stand_in_factory
 from app.rerun_viewer import free_port
 from app.session import SessionConfig
 from app.stack import ServeConfig, Stack
-from app.teleop import RED, Teleop, TeleopAppConfig
-from app.teleop_api import teleop_router
+from app.teleop import RED, TeleopAppConfig
 from app.viser_client import click, connect, receive
 from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter
 from tract_core.sim.expert import run_expert_episode
@@ -43,16 +42,15 @@ class Rig:
     """The dashboard stack with teleop mounted, on free loopback ports."""
 
     def __init__(self, tmp: Path) -> None:
-        self.teleop = Teleop(TeleopAppConfig(datasets=tmp / "data"))
         config = ServeConfig(
             port=free_port(),
             viser_port=free_port(),
             results=tmp / "results",
             session=SessionConfig(recordings=tmp / "recordings", record=False),
+            teleop=TeleopAppConfig(datasets=tmp / "data"),
         )
-        self.stack = Stack(config, self.teleop.factory(stand_in_factory()))
-        self.panel = self.teleop.attach(self.stack.viser, self.stack.session)
-        self.stack.app.include_router(teleop_router(self.teleop))
+        self.stack = Stack(config, stand_in_factory())
+        self.teleop, self.panel = self.stack.teleop, self.stack.teleop_panel
 
     @property
     def viser_port(self) -> int:
@@ -299,18 +297,14 @@ from pathlib import Path
 from app.loops import Catalog, control_loop_factory
 from app.session import SessionConfig
 from app.stack import ServeConfig, Stack
-from app.teleop import Teleop, TeleopAppConfig
-from app.teleop_api import teleop_router
+from app.teleop import TeleopAppConfig
 
 root, port, viser_port = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-teleop = Teleop(TeleopAppConfig(datasets=root))
 catalog = Catalog(dirs=())
 config = ServeConfig(port=port, viser_port=viser_port, results=root / "results",
-                     session=SessionConfig(recordings=root / "recordings", record=False))
-stack = Stack(config, teleop.factory(control_loop_factory(catalog)), catalog)
-teleop.attach(stack.viser, stack.session)
-stack.app.include_router(teleop_router(teleop))
-stack.serve()
+                     session=SessionConfig(recordings=root / "recordings", record=False),
+                     teleop=TeleopAppConfig(datasets=root))
+Stack(config, control_loop_factory(catalog), catalog).serve()
 """
 
 

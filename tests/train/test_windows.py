@@ -94,18 +94,21 @@ def test_advance_and_rework_targets_follow_the_lagged_accepted_phase():
     ds = _dataset(wiping_phases(rework=True))
     ph = ds.episodes[0].phase
     b = 20  # P0 -> P1 at tick 20
-    s = _sample(ds, b - 2, seq_len=8, lag=3)
-    # prev_t = c_{t-1-3}: still P0 up to tick b+3, P1 from b+4
-    np.testing.assert_array_equal(s["prev_phase"], ph[np.arange(b - 2, b + 6) - 4])
-    np.testing.assert_array_equal(s["advance"], [0, 0, 1, 1, 1, 1, 0, 0])
+    s = _sample(ds, b - 2, seq_len=8, lag=1)
+    # lagged: the Manager still holds the previous segment's phase (P0) all through the P1 segment
+    np.testing.assert_array_equal(s["prev_phase"], np.zeros(8))
+    np.testing.assert_array_equal(s["advance"], [0, 0, 1, 1, 1, 1, 1, 1])
     assert not s["rework"].any()
     unlagged = _sample(ds, b - 2, seq_len=8, lag=0)
+    np.testing.assert_array_equal(unlagged["prev_phase"], ph[np.arange(b - 3, b + 5)])
     np.testing.assert_array_equal(unlagged["advance"], [0, 0, 1, 0, 0, 0, 0, 0])
     t_rw = int(np.flatnonzero((ph[:-1] == 4) & (ph[1:] == 2))[0]) + 1
-    r = _sample(ds, t_rw, seq_len=4, lag=2)
-    np.testing.assert_array_equal(r["rework"], [1, 1, 1, 0])
+    r = _sample(ds, t_rw, seq_len=4, lag=1)
+    np.testing.assert_array_equal(r["prev_phase"], [4, 4, 4, 4])
+    np.testing.assert_array_equal(r["rework"], [1, 1, 1, 1])
     assert not r["advance"].any()  # P2 is not n(P4)
-    assert _sample(ds, 0, lag=4)["prev_phase"][0] == ph[0]  # c_{-1} = c_0 at the start
+    assert _sample(ds, t_rw, seq_len=4, lag=0)["rework"].tolist() == [1, 0, 0, 0]
+    assert _sample(ds, 0, lag=1)["prev_phase"][0] == ph[0]  # c_{-1} = c_0 at the start
 
 
 def test_batch_shapes_and_dtypes():

@@ -14,7 +14,7 @@ from tract_core.errors import UsageError
 from tract_core.integrator import IntegratorConfig
 from tract_core.manager import PhaseManagerConfig
 from tract_core.policy.base import Policy
-from tract_core.runtime import ARCH_FOR_VARIANT
+from tract_core.runtime import ARCH_FOR_VARIANT, ControlLoop
 
 
 def default_checkpoint_root() -> Path:
@@ -36,6 +36,12 @@ class LoadedPolicy:
     integrator: IntegratorConfig | None  # fitted after the freeze, if any
     path: Path
     image_size: int  # policy camera side the environment must render
+
+    def loop(self, env, variant: str) -> ControlLoop:
+        """The control loop of ``variant`` over ``env`` with this checkpoint's fitted parameters."""
+        return ControlLoop(
+            env, self.policy, variant=variant, manager_config=self.manager, integrator_config=self.integrator
+        )
 
 
 def load_policy(directory: str | Path, device: str = "auto") -> LoadedPolicy:

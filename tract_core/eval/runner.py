@@ -19,7 +19,7 @@ from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import LoadedPolicy, checkpoint_dir, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.eval.trial import run_trial
-from tract_core.runtime import ARCH_FOR_VARIANT, ControlLoop
+from tract_core.runtime import ARCH_FOR_VARIANT
 from tract_core.sim.env import EnvConfig, WipeEnv
 
 PolicyLoader = Callable[[Path], LoadedPolicy]
@@ -56,13 +56,7 @@ class TrialWorker:
 
     def run(self, spec: TrialSpec) -> dict:
         loaded = self.policy(spec.variant)
-        loop = ControlLoop(
-            self.env(loaded.image_size),
-            loaded.policy,
-            variant=spec.variant,
-            manager_config=loaded.manager,
-            integrator_config=loaded.integrator,
-        )
+        loop = loaded.loop(self.env(loaded.image_size), spec.variant)
         return run_trial(loop, spec, self.config, self.out_dir, checkpoint=str(loaded.path))
 
     def close(self) -> None:

@@ -8,10 +8,14 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   h_exec (Eq. 1: a^exec_{<t});
 - the expert chunk a*_{t..t+H-1}, its padding mask past the episode end, the route labels
   c_{t+j} (-1 on padding) and the hard boundary target k*_t of Eq. 5 (tract_core.routing);
-- the Manager targets. The accepted phase lags the label after a boundary (debounce), so
-  c_{t-1} is sampled as the label delayed by d ~ U{0..lag_max} ticks: prev_t = c_{t-1-d}. Then the
-  advance target is 1 where the label already is n(prev_t), the rework target 1 where it is in
-  R(prev_t) (Eq. 4).
+- the Manager targets. At run time the accepted phase c_{t-1} lags the label after a boundary
+  until the Manager accepts it (debounce, thresholds), however long that takes. So c_{t-1} is drawn
+  per sample: with d ~ U{0..lag_max}, d = 0 gives the label of the previous tick and d > 0 gives
+  the phase of the segment before the current one (the Manager has not yet accepted this segment).
+  The advance target is 1 where the label already is n(prev_t), the rework target 1 where it is in
+  R(prev_t) (Eqs. 4-5). With lag_max = 1 half the samples are conditioned on the lagging phase,
+  so p_adv is trained as the balanced posterior "the true phase is already n(c_{t-1})"; a lag of a
+  few ticks only (the first design) gave ~1 positive per 150 frames and a head that never fired.
 
 The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
 command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
@@ -37,7 +41,7 @@ from tract_core.train.stats import NormStats
 class WindowConfig:
     horizon: int = 30  # H
     history: int = 10  # K
-    lag_max: int = 4  # largest sampled lag of the accepted phase behind the label, ticks
+    lag_max: int = 1  # d ~ U{0..lag_max}; d > 0 conditions on the previous segment's phase
     cameras: tuple[str, ...] = ("external", "wrist")
 
 
@@ -48,6 +52,7 @@ class _EpisodeArrays:
     state: np.ndarray  # [T, 13] normalised
     action: np.ndarray  # [T, 7] normalised
     phase: np.ndarray  # [T]
+    seg_prev: np.ndarray  # [T] phase of the segment before t's (t's own in the first segment)
     lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
     fut_idx: np.ndarray  # [T, H] clipped indices of t+j
     pad: np.ndarray  # [T, H] t+j past the end
@@ -55,6 +60,13 @@ class _EpisodeArrays:
     k_star: np.ndarray  # [T]
     hist_idx: np.ndarray  # [T, K] indices t-K..t-1, clipped at 0
     hist_mask: np.ndarray  # [T, K] index >= 0
+
+
+def segment_predecessor(phase: np.ndarray) -> np.ndarray:
+    """For each tick, the label of the segment (run of equal labels) before the tick's own segment."""
+    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
+    before = np.r_[phase[0], phase[starts[1:] - 1]]
+    return before[np.searchsorted(starts, np.arange(len(phase)), side="right") - 1]
 
 
 def exec_history_indices(T: int, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -118,6 +130,7 @@ class WindowDataset:
             state=state,
             action=action,
             phase=phase,
+            seg_prev=segment_predecessor(phase),
             lowdim=np.concatenate([state, prev_cmd], axis=1),
             fut_idx=fut_idx,
             pad=pad,
@@ -145,7 +158,7 @@ class WindowDataset:
         for (e, t0), d in zip(anchors, lags, strict=True):
             a = self.episodes[e]
             ticks = np.arange(t0, t0 + seq_len)
-            prev = a.phase[np.maximum(ticks - 1 - d, 0)]
+            prev = a.seg_prev[ticks] if d > 0 else a.phase[np.maximum(ticks - 1, 0)]
             parts["images"].append(a.images[ticks])
             parts["state"].append(a.state[ticks])
             parts["exec_hist"].append(a.action[a.hist_idx[ticks]])
