@@ -87,6 +87,39 @@ def _train_throughput(arch: str, seed: int, image_size: int) -> dict[str, float]
     return out
 
 
+def _control_tick(ticks: int, seed: int) -> dict:
+    """One whole control tick of T_F without the simulator: policy + Manager + ensemble + integrator.
+
+    The shipped TRACT checkpoint drives the real loop on the real scene (so the integrator sees real
+    motion); the environment's own step time is measured separately and subtracted.
+    """
+    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
+    from tract_core.sim.env import EnvConfig, WipeEnv
+
+    loaded = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
+    env = WipeEnv(EnvConfig(image_size=loaded.image_size, time_limit=ticks + 1))
+    loop = loaded.loop(env, "TF")
+    env_step, stepped = env.step, []
+
+    def timed_step(action: np.ndarray):
+        t0 = time.perf_counter()
+        out = env_step(action)
+        stepped.append(time.perf_counter() - t0)
+        return out
+
+    env.step = timed_step
+    loop.reset(seed=seed)
+    total = []
+    while not loop.done:
+        t0 = time.perf_counter()
+        loop.tick()
+        total.append(time.perf_counter() - t0)
+    env.close()
+    ms = (np.array(total) - np.array(stepped))[WARMUP:] * 1e3
+    p50, p99 = np.percentile(ms, [50, 99])
+    return {"ticks": len(ms), "p50": round(float(p50), 3), "p99": round(float(p99), 3)}
+
+
 def bench_policy(args: argparse.Namespace) -> dict:
     threads_before = torch.get_num_threads()
     data, _ = synthetic_dataset(PolicyConfig(image_size=args.image_size), episodes=1, seed=args.seed)
@@ -100,6 +133,7 @@ def bench_policy(args: argparse.Namespace) -> dict:
         "ticks_per_arch": TICKS * args.repeats,
         "targets_ms": {"p50": 5.0, "p99": 10.0},
         "archs": _latency(policies, data, args.repeats),
+        "control_tick_TF_ms": _control_tick(TICKS * args.repeats, args.seed),
     }
     torch.set_num_threads(TRAIN_THREADS)
     for arch, model in models.items():
