@@ -90,13 +90,14 @@ class Stack:
         self.teleop = Teleop(c.teleop)
         self.session = Session(self.teleop.factory(factory), c.session)
         tabs = self.viser.gui.add_tab_group()
-        plots, cameras, run = tabs.add_tab("Plots"), tabs.add_tab("Cameras"), tabs.add_tab("Run")
+        plots, cameras, run, teleop = (tabs.add_tab(n) for n in ("Plots", "Cameras", "Run", "Teleop"))
         self.live = LiveView(self.viser, plots, cameras, c.live)
         with run:
             self.controls = ControlPanel(self.viser, self.session, self.catalog)
         self.session.add_listener(self.live)
         self.session.add_listener(self.controls)
-        self.teleop_panel = self.teleop.attach(self.viser, self.session)
+        with teleop:
+            self.teleop_panel = self.teleop.attach(self.viser, self.session)
         self.viewer = RerunViewer()
         self.app = create_app(
             self.session,

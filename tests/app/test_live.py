@@ -54,7 +54,8 @@ def test_scene_and_plots_stream_to_a_browser_client(stack):
     assert len(gamma) >= 5 and len(phase) >= 5 and len(deficit) >= 5
     assert len(phase[-1][0]) > len(phase[0][0])  # the time axis grew
     assert not np.array_equal(gamma[0][1], gamma[-1][1])  # the route gate moved
-    assert np.nanmax(gamma[-1][1]) <= 1.0 + 1e-9 and np.all(np.diff(gamma[-1][1][:30]) >= -1e-12)  # monotone CDF
+    g = gamma[-1][1][:30]
+    assert np.nanmax(g) <= 1.0 + 1e-9 and np.all(np.diff(g) >= -1e-12)  # a monotone CDF
     assert http.get("/api/session").json()["state"] == "running"
 
 

@@ -41,6 +41,7 @@ def test_holding_a_button_in_the_browser_moves_the_robot(rig, tmp_path):  # noqa
         try:
             page = browser.new_page()
             page.goto(f"http://127.0.0.1:{rig.viser_port}", timeout=LONG)
+            page.get_by_role("tab", name="Teleop").click(timeout=LONG)
             page.get_by_role("button", name="Teleop mode").click(timeout=LONG)
             wait_for(lambda: teleop.active and teleop.loop.status().tick > 5)
             env = teleop.loop.env
