@@ -75,10 +75,11 @@ def test_dashboard_runs_and_plots_change(tmp_path):
             )
             viser.wait_for_function(f"({PLOTS})().length >= 4", timeout=60_000)
             first = _last_times(viser)
-            time.sleep(1.0)
-            second = _last_times(viser)
             assert len(first) == 3  # phase, integrator, wipe over time (γ is over the horizon j)
-            assert all(second[k] > first[k] for k in first), (first, second)
+            deadline = time.monotonic() + 30.0  # a loaded CI box may deliver plot updates slowly
+            while not all((second := _last_times(viser))[k] > first[k] for k in first):
+                assert time.monotonic() < deadline, (first, second)
+                time.sleep(0.25)
             viser.add_style_tag(content=".mantine-Notification-root { display: none; }")  # "software WebGL"
             assert page.locator("#status").get_attribute("data-state") == "running", page.inner_text(
                 "#status"
