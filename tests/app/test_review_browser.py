@@ -3,29 +3,19 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
+from chromium import CHROMIUM, FLAGS, needs_chromium
 from test_review_data import VARIANT_NAMES, make_review_dirs, review_app, serve
 
 from tract_core.eval.reviews import HUMAN, table_from_reviews
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 NAMES = "|".join(VARIANT_NAMES)
 LEAK = re.compile(rf"\b(?:{NAMES})\b|T_[PURF]")
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.is_file(), reason="needs Debian's chromium (apt-get install chromium)"),
+    needs_chromium,
 ]
 
 

@@ -2,29 +2,18 @@
 
 from __future__ import annotations
 
-import shutil
 import time
 
 import pytest
+from chromium import CHROMIUM, FLAGS, needs_chromium
 from test_teleop_app import rig, wait_for  # noqa: F401  (rig: the stack with teleop mounted)
 
-CHROMIUM = "/usr/bin/chromium"
 LONG = 120_000  # [ms] software WebGL on a busy 2-core machine renders a frame in ~0.1-1 s
-FLAGS = [  # NOTES.md, "Browser tests": what works as root with no network
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,  # ~1 min: `pytest -m browser tests/app/test_teleop_browser.py`
-    pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian's chromium"),
+    needs_chromium,
 ]
 
 
@@ -34,7 +23,7 @@ def test_holding_a_button_in_the_browser_moves_the_robot(rig, tmp_path):  # noqa
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch_persistent_context(
             str(tmp_path / "profile"),
-            executable_path=CHROMIUM,
+            executable_path=str(CHROMIUM),
             args=FLAGS,
             viewport={"width": 1100, "height": 800},
         )
