@@ -64,12 +64,19 @@ def test_dashboard_runs_and_plots_change(tmp_path):
                 "document.getElementById('status').dataset.state === 'running'", timeout=60_000
             )
             viser.wait_for_function(f"({PLOTS})().length >= 4", timeout=60_000)
+            # Two successive readings whose time axes all advanced: the plots are live. (The very
+            # first reading can be uPlot's default scale, before any data.) A loaded CI box may
+            # deliver updates slowly, hence polling rather than one fixed sleep.
+            deadline = time.monotonic() + 30.0
             first = _last_times(viser)
             assert len(first) == 3  # phase, integrator, wipe over time (γ is over the horizon j)
-            deadline = time.monotonic() + 30.0  # a loaded CI box may deliver plot updates slowly
-            while not all((second := _last_times(viser))[k] > first[k] for k in first):
+            while True:
+                time.sleep(0.5)
+                second = _last_times(viser)
+                if all(second[k] > first[k] for k in first):
+                    break
                 assert time.monotonic() < deadline, (first, second)
-                time.sleep(0.25)
+                first = second
             viser.add_style_tag(content=".mantine-Notification-root { display: none; }")  # "software WebGL"
             assert page.locator("#status").get_attribute("data-state") == "running", page.inner_text(
                 "#status"
