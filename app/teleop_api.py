@@ -17,7 +17,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.loops import FRICTIONS
-from app.teleop import DATASET_PATTERN, Teleop
+from app.teleop import DATASET_PATTERN, EpisodeRow, Teleop
 from tract_core.errors import UsageError
 from tract_core.task_graph import WIPING_GRAPH
 from tract_core.teleop import Refused
@@ -91,17 +91,6 @@ class SavedOut(BaseModel):
 
 class LabelOut(BaseModel):
     label: int
-
-
-class EpisodeOut(BaseModel):
-    index: int
-    source: str
-    length: int
-    phase_sequence: list[int]
-    success: bool | None
-    rework_count: int
-    seed: int | None
-    wipe_completion: float | None
 
 
 def teleop_router(teleop: Teleop) -> APIRouter:
@@ -197,17 +186,17 @@ def teleop_router(teleop: Teleop) -> APIRouter:
         _call(lambda: teleop.relabel(body.start, body.stop, body.phase, None))
         return timeline()
 
-    @router.get("/episodes", response_model=list[EpisodeOut])
-    def episodes(dataset: DatasetQuery = None) -> list[EpisodeOut]:
+    @router.get("/episodes", response_model=list[EpisodeRow])
+    def episodes(dataset: DatasetQuery = None) -> list[EpisodeRow]:
         """The dataset's episodes: length, phases (run-length collapsed), success, source."""
         name = dataset or teleop.config.dataset
         rows = _call(lambda: teleop.episodes(name))
         if rows is None:
             raise HTTPException(404, f"no dataset {name!r} under {teleop.config.datasets}/")
-        return [EpisodeOut(**vars(r)) for r in rows]
+        return rows
 
-    @router.delete("/episodes/{index}", response_model=list[EpisodeOut])
-    def delete(index: Annotated[int, PathParam(ge=0)], dataset: DatasetQuery = None) -> list[EpisodeOut]:
+    @router.delete("/episodes/{index}", response_model=list[EpisodeRow])
+    def delete(index: Annotated[int, PathParam(ge=0)], dataset: DatasetQuery = None) -> list[EpisodeRow]:
         """Delete one episode; the dataset is rewritten with the later episodes renumbered."""
         _call(lambda: teleop.delete(dataset or teleop.config.dataset, index, None))
         return episodes(dataset)
