@@ -2,7 +2,8 @@
 
 It owns what training does not see: normalising raw observations with the dataset statistics,
 carrying h_ep from tick to tick with the same GRU the training unrolls, keeping the last M_t
-between ``observe`` and ``generate``, inference mode and the device. ``observe`` must be called
+between ``observe`` and ``generate``, the device, and running each tick through the frozen
+TorchScript graphs of tract_core.policy.inference (built once, at construction). ``observe`` must be called
 exactly once per control tick, since each call advances h_ep by one tick.
 """
 
@@ -16,6 +17,7 @@ import torch
 from tract_core.policy.base import Chunk, PhaseEvidence
 from tract_core.policy.checkpoint import load_checkpoint
 from tract_core.policy.config import PolicyConfig
+from tract_core.policy.inference import trace_tick
 from tract_core.policy.model import TractModel
 from tract_core.spaces import ACTION_DIM
 
@@ -43,6 +45,8 @@ class TractPolicy:
         if self.device.type == "cpu":
             torch.set_num_threads(threads or CPU_THREADS)
         self.model = model.to(self.device).eval()
+        self._graphs = trace_tick(self.model, self.device)
+        self._h0 = torch.zeros(1, 1, cfg.manager_dim, device=self.device)
         self.cfg = cfg
         self.horizon = cfg.horizon
         self.uses_phase = cfg.uses_phase
@@ -96,16 +100,17 @@ class TractPolicy:
                 raise ValueError(f"camera {cam!r} gave {im.shape}, the policy expects ({s}, {s}, 3)")
         images = self._tensor(np.stack(views).transpose(0, 3, 1, 2))
         state, hist, mask = self._lowdim(obs, exec_history)
-        self._memory = self.model.encode(images, self._tensor(state), self._tensor(hist), self._tensor(mask))
-        heads = self.model.phase_heads
-        if heads is None:
+        self._memory = self._graphs.encode(
+            images, self._tensor(state), self._tensor(hist), self._tensor(mask)
+        )
+        if self._graphs.evidence is None:
             return None
         # (s_t, a^exec_{t-1}); hist[-1] is the zero command at the episode start, as in training
-        self._h_ep = heads.step(self._tensor(np.concatenate([state, hist[-1]])), self._h_ep)
+        x = self._tensor(np.concatenate([state, hist[-1]]))
+        h = self._h_ep if self._h_ep is not None else self._h0
         prev = self.cfg.graph.initial if prev_phase is None else int(prev_phase)
-        ev = self.model.evidence(self._memory, self._h_ep[0], torch.tensor([prev], device=self.device))
-        probs = torch.sigmoid(torch.stack([ev.advance[0], ev.rework[0]]))
-        out = torch.cat([ev.phase[0], probs]).float().cpu().numpy()
+        self._h_ep, out = self._graphs.evidence(self._memory, x, h, torch.tensor([prev], device=self.device))
+        out = out.float().cpu().numpy()
         logits = out[:-2]
         return PhaseEvidence(
             raw_logits=logits, raw_phase=int(logits.argmax()), p_adv=float(out[-2]), e_rw=float(out[-1])
@@ -118,13 +123,10 @@ class TractPolicy:
             raise RuntimeError("generate() needs an observe() of this tick first")
         if self.uses_phase and phase is None:
             raise ValueError(f"{self.cfg.arch} generates for an accepted phase; got None")
-        ph = torch.tensor([int(phase)], device=self.device) if self.uses_phase else None
-        out = self.model.decode(self._memory, ph)
-        actions = self.model.norm.unaction(out.actions[0])
-        actions[:, 6] = actions[:, 6].clamp(0.0, 1.0)
-        routed = out.gamma is not None
-        return Chunk(
-            actions=actions.double().cpu().numpy(),
-            gamma=out.gamma[0].double().cpu().numpy() if routed else None,
-            pi=torch.softmax(out.pi_logits[0].double(), -1).cpu().numpy() if routed else None,
-        )
+        ph = torch.tensor([int(phase) if self.uses_phase else 0], device=self.device)
+        out = [t.double().cpu().numpy() for t in self._graphs.decode(self._memory, ph)]
+        if len(out) == 1:
+            return Chunk(actions=out[0], gamma=None, pi=None)
+        actions, gamma, pi_logits = out
+        pi = np.exp(pi_logits - pi_logits.max())
+        return Chunk(actions=actions, gamma=gamma, pi=pi / pi.sum())
