@@ -1,9 +1,10 @@
 import json
+import shutil
 from itertools import pairwise
 
 import numpy as np
 import pytest
-from conftest import assert_every_term_decreases, read_metrics, run_cli, train_argv
+from conftest import TINY_TRAIN, assert_every_term_decreases, read_metrics, run_cli, train_argv
 from safetensors.numpy import load_file
 
 from tract_core.manager import PhaseManagerConfig
@@ -162,3 +163,22 @@ def test_bad_input_is_one_line(tiny_dataset, tiny_configs, tmp_path, capsys):
 def test_a_different_run_in_the_same_out_is_refused(runs, tiny_dataset, tiny_configs, capsys):
     assert run_cli(train_argv(tiny_dataset, "tract", runs["tract"], tiny_configs, seed=5)) == 2
     assert "different training run" in capsys.readouterr().err
+
+
+def test_a_longer_later_stage_keeps_the_earlier_stages(runs, tiny_dataset, tiny_configs, tmp_path, capsys):
+    out = tmp_path / "longer_manager"
+    shutil.copytree(runs["tract"], out)
+    policy, _ = tiny_configs
+    longer = json.loads(json.dumps(TINY_TRAIN))
+    longer["stages"]["manager"]["steps"] = 50
+    (tmp_path / "train.json").write_text(json.dumps(longer))
+    n3_before = (out / "stages" / "N3" / "summary.json").read_text()
+    assert run_cli(train_argv(tiny_dataset, "tract", out, (policy, tmp_path / "train.json"))) == 0
+    assert "keeping stages N0, N1, N2, N3; retraining manager" in capsys.readouterr().err
+    assert (out / "stages" / "N3" / "summary.json").read_text() == n3_before
+    manager_steps = [r["step"] for r in read_metrics(out) if r["stage"] == "manager" and r["split"] == "train"]
+    assert manager_steps[-1] == 50 and len(manager_steps) == len(set(manager_steps))
+    ref, got = _weights(runs["tract"]), _weights(out)
+    nominal = [k for k in ref if not k.startswith("phase_heads.")]
+    assert nominal and all(np.array_equal(ref[k], got[k]) for k in nominal)
+    assert any(not np.array_equal(ref[k], got[k]) for k in ref if k.startswith("phase_heads."))

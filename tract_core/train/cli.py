@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import shutil
 import sys
 from pathlib import Path
 
@@ -79,12 +80,40 @@ def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig
     return json.loads(json.dumps(identity))
 
 
+def _changed_stage(recorded: dict, identity: dict) -> int | None:
+    """Index of the first stage whose schedule differs, when nothing but stage schedules differ."""
+    old, new = dict(recorded.get("train", {})), dict(identity["train"])
+    old_stages, new_stages = old.pop("stages", []), new.pop("stages")
+    same_rest = all(recorded.get(k) == identity[k] for k in identity if k != "train") and old == new
+    names = [s["name"] for s in new_stages]
+    if not same_rest or [s["name"] for s in old_stages] != names:
+        return None
+    return next((i for i, (a, b) in enumerate(zip(old_stages, new_stages, strict=True)) if a != b), None)
+
+
 def _check_out(out: Path, identity: dict) -> bool:
-    """True when OUT already holds this run finished; refuses OUT holding anything else."""
+    """True when OUT already holds this run finished; refuses OUT holding anything else.
+
+    When only the schedules of some stages changed (say a longer Manager stage), the stages before
+    the first changed one are kept: with the same seed they are what a fresh run would train. That
+    stage, every later one and the calibration are discarded and retrained.
+    """
     run_file = out / RUN_FILE
     if run_file.is_file():
         recorded = json.loads(run_file.read_text())
         diff = sorted(k for k in identity if recorded.get(k) != identity[k])
+        first = _changed_stage(recorded, identity) if diff == ["train"] else None
+        if first is not None:
+            stages = [s["name"] for s in identity["train"]["stages"]]
+            for name in stages[first:]:
+                shutil.rmtree(out / "stages" / name, ignore_errors=True)
+            (out / "stages" / "calibration.json").unlink(missing_ok=True)
+            print(
+                f"tract train: keeping stages {', '.join(stages[:first]) or 'none'}; "
+                f"retraining {', '.join(stages[first:])} (schedule changed)",
+                file=sys.stderr,
+            )
+            return False
         if diff:
             raise UsageError(
                 f"{out} holds a different training run ({', '.join(diff)} differ); use a new --out"

@@ -108,7 +108,7 @@ _DEFAULTS: dict[str, StageSchedule] = {
     "N1": StageSchedule("N1", 300, 8, 6, 1e-4),
     "N2": StageSchedule("N2", 300, 8, 6, 1e-4),
     "N3": StageSchedule("N3", 300, 8, 6, 1e-4),
-    "manager": StageSchedule("manager", 600, 8, 8, 1e-3),
+    "manager": StageSchedule("manager", 6000, 8, 8, 1e-3),
 }
 
 
