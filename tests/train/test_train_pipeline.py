@@ -174,11 +174,25 @@ def test_a_longer_later_stage_keeps_the_earlier_stages(runs, tiny_dataset, tiny_
     (tmp_path / "train.json").write_text(json.dumps(longer))
     n3_before = (out / "stages" / "N3" / "summary.json").read_text()
     assert run_cli(train_argv(tiny_dataset, "tract", out, (policy, tmp_path / "train.json"))) == 0
-    assert "keeping stages N0, N1, N2, N3; retraining manager" in capsys.readouterr().err
+    assert "keeping stages N0, N1, N2, N3; retraining manager\n" in capsys.readouterr().err
     assert (out / "stages" / "N3" / "summary.json").read_text() == n3_before
-    manager_steps = [r["step"] for r in read_metrics(out) if r["stage"] == "manager" and r["split"] == "train"]
+    logs = [r for r in read_metrics(out) if r["split"] == "train"]
+    manager_steps = [r["step"] for r in logs if r["stage"] == "manager"]
     assert manager_steps[-1] == 50 and len(manager_steps) == len(set(manager_steps))
     ref, got = _weights(runs["tract"]), _weights(out)
     nominal = [k for k in ref if not k.startswith("phase_heads.")]
     assert nominal and all(np.array_equal(ref[k], got[k]) for k in nominal)
     assert any(not np.array_equal(ref[k], got[k]) for k in ref if k.startswith("phase_heads."))
+
+
+def test_removing_a_finished_stage_refits_it_and_what_follows(
+    runs, tiny_dataset, tiny_configs, tmp_path, capsys
+):
+    out = tmp_path / "refit"
+    shutil.copytree(runs["tract"], out)
+    shutil.rmtree(out / "stages" / "N3")
+    assert run_cli(train_argv(tiny_dataset, "tract", out, tiny_configs)) == 0
+    assert "keeping stages N0, N1, N2; retraining N3, manager\n" in capsys.readouterr().err
+    ref, got = _weights(runs["tract"]), _weights(out)
+    for k in ref:  # same seed, same schedules: the refit is the original run, bit for bit
+        np.testing.assert_array_equal(ref[k], got[k], err_msg=k)

@@ -147,3 +147,21 @@ def test_windows_refuse_a_missing_camera():
     del ep.images["wrist"]
     with pytest.raises(ValueError, match="wrist"):
         WindowDataset([ep], _unit_stats())
+
+
+def test_the_inspection_that_ends_in_a_rework_is_rework_evidence():
+    ds = _dataset(wiping_phases(rework=True))
+    ph = ds.episodes[0].phase
+    t_rw = int(np.flatnonzero((ph[:-1] == 4) & (ph[1:] == 2))[0]) + 1
+    first_p4 = int(np.flatnonzero(ph == 4)[0])
+    assert first_p4 < t_rw - 4
+    # the Manager holds P4 through the inspection that sends the tool back to P2: all positive
+    inspect = _sample(ds, t_rw - 4, seq_len=4, lag=0)
+    np.testing.assert_array_equal(inspect["prev_phase"], [4, 4, 4, 4])
+    np.testing.assert_array_equal(inspect["rework"], [1, 1, 1, 1])
+    # the last P4 segment ends in P5, not in a rework: no rework evidence there
+    last_p4 = int(np.flatnonzero(ph == 4)[-1])
+    assert ph[last_p4 + 1] == 5
+    assert not _sample(ds, last_p4 - 3, seq_len=4, lag=0)["rework"].any()
+    # the lagged Manager still in P3 at the first P4 tick: P3 has no rework edge
+    assert not _sample(ds, first_p4, seq_len=2, lag=1)["rework"].any()

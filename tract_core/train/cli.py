@@ -80,29 +80,39 @@ def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig
     return json.loads(json.dumps(identity))
 
 
-def _changed_stage(recorded: dict, identity: dict) -> int | None:
-    """Index of the first stage whose schedule differs, when nothing but stage schedules differ."""
+def _first_stale_stage(out: Path, recorded: dict, identity: dict) -> int | None:
+    """Index of the first stage to retrain when nothing but stage schedules differ: the first whose
+    schedule changed or, in a finished run, whose ``OUT/stages/<name>`` was removed. None: nothing
+    to retrain (an unfinished run simply resumes), or a different run."""
     old, new = dict(recorded.get("train", {})), dict(identity["train"])
     old_stages, new_stages = old.pop("stages", []), new.pop("stages")
     same_rest = all(recorded.get(k) == identity[k] for k in identity if k != "train") and old == new
-    names = [s["name"] for s in new_stages]
-    if not same_rest or [s["name"] for s in old_stages] != names:
+    if not same_rest or [s["name"] for s in old_stages] != [s["name"] for s in new_stages]:
         return None
-    return next((i for i, (a, b) in enumerate(zip(old_stages, new_stages, strict=True)) if a != b), None)
+    finished = bool(recorded.get("finished"))
+    return next(
+        (
+            i
+            for i, (a, b) in enumerate(zip(old_stages, new_stages, strict=True))
+            if a != b or (finished and not (out / "stages" / b["name"]).is_dir())
+        ),
+        None,
+    )
 
 
 def _check_out(out: Path, identity: dict) -> bool:
     """True when OUT already holds this run finished; refuses OUT holding anything else.
 
-    When only the schedules of some stages changed (say a longer Manager stage), the stages before
-    the first changed one are kept: with the same seed they are what a fresh run would train. That
-    stage, every later one and the calibration are discarded and retrained.
+    When only the schedules of some stages changed (say a longer Manager stage), or a stage's
+    directory was removed (``rm -r OUT/stages/manager`` refits the Manager), the stages before the
+    first such one are kept: with the same seed they are what a fresh run would train. That stage,
+    every later one and the calibration are discarded and retrained.
     """
     run_file = out / RUN_FILE
     if run_file.is_file():
         recorded = json.loads(run_file.read_text())
         diff = sorted(k for k in identity if recorded.get(k) != identity[k])
-        first = _changed_stage(recorded, identity) if diff == ["train"] else None
+        first = _first_stale_stage(out, recorded, identity) if diff in ([], ["train"]) else None
         if first is not None:
             stages = [s["name"] for s in identity["train"]["stages"]]
             for name in stages[first:]:
@@ -110,7 +120,7 @@ def _check_out(out: Path, identity: dict) -> bool:
             (out / "stages" / "calibration.json").unlink(missing_ok=True)
             print(
                 f"tract train: keeping stages {', '.join(stages[:first]) or 'none'}; "
-                f"retraining {', '.join(stages[first:])} (schedule changed)",
+                f"retraining {', '.join(stages[first:])}",
                 file=sys.stderr,
             )
             return False

@@ -12,10 +12,17 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   until the Manager accepts it (debounce, thresholds), however long that takes. So c_{t-1} is drawn
   per sample: with d ~ U{0..lag_max}, d = 0 gives the label of the previous tick and d > 0 gives
   the phase of the segment before the current one (the Manager has not yet accepted this segment).
-  The advance target is 1 where the label already is n(prev_t), the rework target 1 where it is in
-  R(prev_t) (Eqs. 4-5). With lag_max = 1 half the samples are conditioned on the lagging phase,
-  so p_adv is trained as the balanced posterior "the true phase is already n(c_{t-1})"; a lag of a
-  few ticks only (the first design) gave ~1 positive per 150 frames and a head that never fired.
+  The advance target is 1 where the label already is n(prev_t) (Eq. 4). With lag_max = 1 half the
+  samples are conditioned on the lagging phase, so p_adv is trained as the balanced posterior "the
+  true phase is already n(c_{t-1})"; a lag of a few ticks only (the first design) gave ~1 positive
+  per 150 frames and a head that never fired.
+- the rework target (e_rw, an input of Eq. 5): 1 where the label already is in R(prev_t), and also
+  on every tick of a segment of prev_t's own phase that ends in a rework edge, i.e. the P4
+  inspection that sends the tool back to P2. The expert decides that re-wipe on the dirt it sees
+  at the inspection, so the evidence is in the present observation. With the first design (1 only
+  once the label had switched) the head learnt the return motion instead of the dirt: in closed
+  loop, where the policy's P4 chunk heads for the holder, e_rw stayed below 0.02 with 12-36 % of
+  the dirt left, and the Manager advanced P4 -> P5.
 
 The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
 command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
@@ -53,6 +60,7 @@ class _EpisodeArrays:
     action: np.ndarray  # [T, 7] normalised
     phase: np.ndarray  # [T]
     seg_prev: np.ndarray  # [T] phase of the segment before t's (t's own in the first segment)
+    ends_in_rework: np.ndarray  # [T] t's segment is followed by a rework edge (say P4 -> P2)
     lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
     fut_idx: np.ndarray  # [T, H] clipped indices of t+j
     pad: np.ndarray  # [T, H] t+j past the end
@@ -67,6 +75,15 @@ def segment_predecessor(phase: np.ndarray) -> np.ndarray:
     starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
     before = np.r_[phase[0], phase[starts[1:] - 1]]
     return before[np.searchsorted(starts, np.arange(len(phase)), side="right") - 1]
+
+
+def segment_ends_in_rework(phase: np.ndarray, rework: np.ndarray) -> np.ndarray:
+    """For each tick, whether the segment after the tick's own is a rework target of its phase."""
+    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
+    seg = np.searchsorted(starts, np.arange(len(phase)), side="right") - 1
+    nxt = np.r_[phase[starts[1:]], -1]  # the last segment has no successor
+    ends = np.array([n >= 0 and bool(rework[phase[s0], n]) for s0, n in zip(starts, nxt, strict=True)])
+    return ends[seg]
 
 
 def exec_history_indices(T: int, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -131,6 +148,7 @@ class WindowDataset:
             action=action,
             phase=phase,
             seg_prev=segment_predecessor(phase),
+            ends_in_rework=segment_ends_in_rework(phase, self._rework),
             lowdim=np.concatenate([state, prev_cmd], axis=1),
             fut_idx=fut_idx,
             pad=pad,
@@ -170,7 +188,9 @@ class WindowDataset:
             parts["route_labels"].append(a.route[ticks])
             parts["k_star"].append(a.k_star[ticks])
             parts["advance"].append((a.phase[ticks] == self._succ[prev]).astype(np.float32))
-            parts["rework"].append(self._rework[prev, a.phase[ticks]].astype(np.float32))
+            label = a.phase[ticks]
+            rework = self._rework[prev, label] | ((prev == label) & a.ends_in_rework[ticks])
+            parts["rework"].append(rework.astype(np.float32))
             prefixes.append(a.lowdim[: t0 + seq_len])
         out = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
         lens = np.array([len(p) for p in prefixes])
