@@ -28,6 +28,7 @@ def test_expert_trial_succeeds_without_ambiguity_or_stall(env, tmp_path):
     assert row["phase_sequence"] == [0, 1, 2, 3, 4, 2, 3, 4, 5] and row["reworks"] == 1
     assert row["rule_hits"] == [] and row["pending_checks"] == [] and row["ambiguity"] is False
     assert not row["stall"]
+    assert row["tool_xy_error_mm"] < 15.0 and abs(row["tool_z_error_mm"]) < 5.0  # _tool_returned's bounds
     # the end board is unoccluded (tool back in its holder): the image metric agrees with the dirt mask
     assert row["wipe_completion"] == pytest.approx(row["state_wipe_completion"], abs=1.0)
     assert row["wipe_completion"] > 95.0

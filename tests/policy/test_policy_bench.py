@@ -21,3 +21,6 @@ def test_bench_policy_reports_latency_throughput_and_sizes() -> None:
         assert set(row["train_samples_per_s"]) == set(ARCH_STAGES[arch])
         assert all(v > 0 for v in row["train_samples_per_s"].values())
         assert (row["parameters"]["manager"] > 0) == (arch != "act")
+    tick = out["control_tick_TF_ms"]
+    for key in ("in_loop", "replayed"):  # the replay itself checks its commands equal the sim's
+        assert 0 < tick[key]["p50"] <= tick[key]["p99"]

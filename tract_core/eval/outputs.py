@@ -47,6 +47,8 @@ TRIAL_SCHEMA: dict[str, pl.DataType] = {
     "reworks": pl.Int64,
     "final_dirt": pl.Float64,
     "state_wipe_completion": pl.Float64,  # % from the simulator's dirt mask, for cross-checking
+    "tool_xy_error_mm": pl.Float64,  # final tool position against its holder pose, horizontal
+    "tool_z_error_mm": pl.Float64,  # and vertical (a tool perched on the holder wall is ~ +10 mm)
     "stall_start_s": pl.Float64,
     "stall_detail": pl.String,
     "rule_hits": pl.List(RULE_HIT),

@@ -87,6 +87,7 @@ def run_trial(
         (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out_dir / rel), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         boards[name] = str(rel)
+    tool_xy, tool_z, _ = env.tool_rest_error()
     try:
         wipe = wipe_completion(start_board, end_board)
     except ValueError:  # no marker in the start image: undefined, never invented
@@ -109,6 +110,8 @@ def run_trial(
         "reworks": verdict.reworks,
         "final_dirt": float(traj.dirt[-1]),
         "state_wipe_completion": float(100.0 * (1.0 - traj.dirt[-1])),
+        "tool_xy_error_mm": 1e3 * tool_xy,  # final tool pose against its holder pose (privileged)
+        "tool_z_error_mm": 1e3 * tool_z,
         "stall_start_s": None
         if stall_at is None
         else float(traj.time_s[traj.tick == stall_at.start_tick][0]),

@@ -87,11 +87,36 @@ def _train_throughput(arch: str, seed: int, image_size: int) -> dict[str, float]
     return out
 
 
+class _ReplayEnv:
+    """Feeds a recorded episode back to the control loop: the world without simulating it."""
+
+    def __init__(self, config, frames: list[tuple[dict, dict]]) -> None:
+        self.config, self._frames, self._i = config, frames, 0
+
+    def reset(self, seed=None, options=None) -> tuple[dict, dict]:
+        self._i = 0
+        return self._frames[0]
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        self._i += 1
+        obs, info = self._frames[self._i]
+        return obs, 0.0, False, self._i == len(self._frames) - 1, info
+
+
+def _snapshot(obs: dict, info: dict) -> tuple[dict, dict]:
+    pixels = {c: im.copy() for c, im in obs["pixels"].items()}  # the env reuses its frame buffers
+    return {"pixels": pixels, "agent_pos": obs["agent_pos"].copy()}, dict(info)
+
+
 def _control_tick(ticks: int, seed: int) -> dict:
-    """One whole control tick of T_F without the simulator: policy + Manager + ensemble + integrator.
+    """One whole control tick of T_F: policy + Manager + ensemble + integrator + the loop's records.
 
     The shipped TRACT checkpoint drives the real loop on the real scene (so the integrator sees real
-    motion); the environment's own step time is measured separately and subtracted.
+    motion). ``in_loop`` times each tick with the environment's own step subtracted, on the core that
+    also simulates the world: physics and rendering evict the policy's weights from the caches every
+    tick. ``replayed`` feeds the recorded observations back to a fresh loop and times the same ticks
+    without the simulator in between, which is the tick a robot's controller runs when the world is
+    real. The replay makes the same decisions, so its commands must equal the first pass's.
     """
     from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
     from tract_core.sim.env import EnvConfig, WipeEnv
@@ -99,25 +124,41 @@ def _control_tick(ticks: int, seed: int) -> dict:
     loaded = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
     env = WipeEnv(EnvConfig(image_size=loaded.image_size, time_limit=ticks + 1))
     loop = loaded.loop(env, "TF")
-    env_step, stepped = env.step, []
+    env_step, stepped, frames = env.step, [], []
 
     def timed_step(action: np.ndarray):
         t0 = time.perf_counter()
         out = env_step(action)
         stepped.append(time.perf_counter() - t0)
+        frames.append(_snapshot(out[0], out[4]))
         return out
 
     env.step = timed_step
     loop.reset(seed=seed)
-    total = []
+    frames.append(_snapshot(loop.obs, loop.info))
+    total, commands = [], []
     while not loop.done:
         t0 = time.perf_counter()
-        loop.tick()
+        commands.append(loop.tick().command)
         total.append(time.perf_counter() - t0)
     env.close()
-    ms = (np.array(total) - np.array(stepped))[WARMUP:] * 1e3
-    p50, p99 = np.percentile(ms, [50, 99])
-    return {"ticks": len(ms), "p50": round(float(p50), 3), "p99": round(float(p99), 3)}
+    in_loop = (np.array(total) - np.array(stepped))[WARMUP:] * 1e3
+
+    replay = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
+    loop = replay.loop(_ReplayEnv(env.config, frames), "TF")
+    loop.reset(seed=seed)
+    replayed = []
+    for want in commands:
+        t0 = time.perf_counter()
+        got = loop.tick().command
+        replayed.append(time.perf_counter() - t0)
+        if not np.allclose(got, want, atol=1e-6):
+            raise RuntimeError("the replayed loop diverged from the simulated one")
+    return {
+        "ticks": len(in_loop),
+        "in_loop": _percentiles(list(in_loop)),
+        "replayed": _percentiles([x * 1e3 for x in replayed[WARMUP:]]),
+    }
 
 
 def bench_policy(args: argparse.Namespace) -> dict:

@@ -351,17 +351,24 @@ class WipeEnv(gym.Env):
             "tick": self.tick,
         }
 
-    def _tool_returned(self, facts: SimFacts) -> bool:
-        """Tool released and resting in the holder, hand clear above it, after the wiping phases (P5)."""
+    def tool_rest_error(self) -> tuple[float, float, float]:
+        """(horizontal distance [m], height [m], |sin yaw error|) of the tool from its resting pose
+        in the holder: privileged, for the success check and the trial report."""
         d, ids = self.data, self.ids
         off = d.xpos[ids.tool_body] - self._rest_pose[:3]
         yaw_err = abs(np.sin(_yaw(d.xquat[ids.tool_body]) - _yaw(self._rest_pose[3:])))
+        return float(np.linalg.norm(off[:2])), float(off[2]), float(yaw_err)
+
+    def _tool_returned(self, facts: SimFacts) -> bool:
+        """Tool released and resting in the holder, hand clear above it, after the wiping phases (P5)."""
+        d, ids = self.data, self.ids
+        xy, z, yaw = self.tool_rest_error()
         return bool(
             self.oracle.phase == Phase.P5
             and not facts.grasped
-            and np.linalg.norm(off[:2]) < 0.015
-            and abs(off[2]) < 0.005
-            and yaw_err < 0.15
+            and xy < 0.015
+            and abs(z) < 0.005
+            and yaw < 0.15
             and d.site_xpos[ids.tcp_site, 2] > d.site_xpos[ids.grasp_site, 2] + 0.05
         )
 
