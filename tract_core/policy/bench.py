@@ -144,8 +144,7 @@ def _control_tick(ticks: int, seed: int) -> dict:
     env.close()
     in_loop = (np.array(total) - np.array(stepped))[WARMUP:] * 1e3
 
-    replay = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
-    loop = replay.loop(_ReplayEnv(env.config, frames), "TF")
+    loop = loaded.loop(_ReplayEnv(env.config, frames), "TF")  # reset restarts the policy's state
     loop.reset(seed=seed)
     replayed = []
     for want in commands:

@@ -15,7 +15,7 @@ import numpy as np
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from tract_core.errors import UsageError
+from tract_core.errors import UsageError, read_json_object
 from tract_core.policy.config import PolicyConfig
 from tract_core.policy.model import TractModel, build_model
 
@@ -66,10 +66,7 @@ def load_checkpoint(directory: str | Path) -> tuple[TractModel, PolicyConfig, di
     for p in (weights, config):
         if not p.is_file():
             raise UsageError(f"{src} is not a policy checkpoint: {p.name} is missing")
-    try:
-        doc = json.loads(config.read_text())
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"{config} is not valid JSON: {exc}") from exc
+    doc = read_json_object(config)
     if doc.get("format") != FORMAT:
         raise UsageError(f"{config}: unknown checkpoint format {doc.get('format')!r}, expected {FORMAT!r}")
     cfg = PolicyConfig.from_dict(doc["policy"])

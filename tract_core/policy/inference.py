@@ -25,7 +25,7 @@ from tract_core.spaces import ACTION_DIM, STATE_DIM
 
 
 class _Decode(nn.Module):
-    """M_t, c_t -> (actions [H, 7] in environment units, γ [H], π logits [H+1]) for batch 1."""
+    """M_t, c_t -> (actions [H, 7] in environment units, γ [H], π [H+1]) for batch 1."""
 
     def __init__(self, model: TractModel) -> None:
         super().__init__()
@@ -37,7 +37,7 @@ class _Decode(nn.Module):
         actions = torch.cat([actions[:, :6], actions[:, 6:].clamp(0.0, 1.0)], dim=-1)
         if out.gamma is None:
             return (actions,)
-        return actions, out.gamma[0], out.pi_logits[0]
+        return actions, out.gamma[0], torch.softmax(out.pi_logits[0], -1)
 
 
 class _Evidence(nn.Module):

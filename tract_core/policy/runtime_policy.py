@@ -3,8 +3,8 @@
 It owns what training does not see: normalising raw observations with the dataset statistics,
 carrying h_ep from tick to tick with the same GRU the training unrolls, keeping the last M_t
 between ``observe`` and ``generate``, the device, and running each tick through the frozen
-TorchScript graphs of tract_core.policy.inference (built once, at construction). ``observe`` must be called
-exactly once per control tick, since each call advances h_ep by one tick.
+TorchScript graphs of tract_core.policy.inference (built once, at construction).
+``observe`` must be called exactly once per control tick, since each call advances h_ep by one tick.
 """
 
 from __future__ import annotations
@@ -127,6 +127,5 @@ class TractPolicy:
         out = [t.double().cpu().numpy() for t in self._graphs.decode(self._memory, ph)]
         if len(out) == 1:
             return Chunk(actions=out[0], gamma=None, pi=None)
-        actions, gamma, pi_logits = out
-        pi = np.exp(pi_logits - pi_logits.max())
-        return Chunk(actions=actions, gamma=gamma, pi=pi / pi.sum())
+        actions, gamma, pi = out
+        return Chunk(actions=actions, gamma=gamma, pi=pi)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tract_core.errors import UsageError
+from tract_core.errors import UsageError, read_json_object
 from tract_core.policy.checkpoint import save_checkpoint
 from tract_core.policy.config import ARCHS, PolicyConfig
 from tract_core.policy.model import build_model
@@ -58,13 +58,7 @@ def _read_json(path: Path | None) -> dict:
         return {}
     if not path.is_file():
         raise UsageError(f"config file {path} does not exist")
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"{path} is not valid JSON: {exc}") from exc
-    if not isinstance(d, dict):
-        raise UsageError(f"{path} must hold a JSON object")
-    return d
+    return read_json_object(path)
 
 
 def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig) -> dict:
@@ -81,23 +75,19 @@ def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig
 
 
 def _first_stale_stage(out: Path, recorded: dict, identity: dict) -> int | None:
-    """Index of the first stage to retrain when nothing but stage schedules differ: the first whose
-    schedule changed or, in a finished run, whose ``OUT/stages/<name>`` was removed. None: nothing
-    to retrain (an unfinished run simply resumes), or a different run."""
+    """Of a run whose identity differs at most in ``train``: the index of the first stage to
+    retrain, i.e. the first whose schedule changed or, in a finished run, whose
+    ``OUT/stages/<name>`` was removed. None: nothing to retrain (an unfinished run simply resumes),
+    or a different run (anything else in ``train`` changed, or the list of stages)."""
     old, new = dict(recorded.get("train", {})), dict(identity["train"])
     old_stages, new_stages = old.pop("stages", []), new.pop("stages")
-    same_rest = all(recorded.get(k) == identity[k] for k in identity if k != "train") and old == new
-    if not same_rest or [s["name"] for s in old_stages] != [s["name"] for s in new_stages]:
+    if old != new or [s["name"] for s in old_stages] != [s["name"] for s in new_stages]:
         return None
     finished = bool(recorded.get("finished"))
-    return next(
-        (
-            i
-            for i, (a, b) in enumerate(zip(old_stages, new_stages, strict=True))
-            if a != b or (finished and not (out / "stages" / b["name"]).is_dir())
-        ),
-        None,
-    )
+    for i, (a, b) in enumerate(zip(old_stages, new_stages, strict=True)):
+        if a != b or (finished and not (out / "stages" / b["name"]).is_dir()):
+            return i
+    return None
 
 
 def _check_out(out: Path, identity: dict) -> bool:

@@ -70,19 +70,22 @@ class _EpisodeArrays:
     hist_mask: np.ndarray  # [T, K] index >= 0
 
 
-def segment_predecessor(phase: np.ndarray) -> np.ndarray:
-    """For each tick, the label of the segment (run of equal labels) before the tick's own segment."""
+def _segments(phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start tick of every segment (run of equal labels) and each tick's segment index."""
     starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
-    before = np.r_[phase[0], phase[starts[1:] - 1]]
-    return before[np.searchsorted(starts, np.arange(len(phase)), side="right") - 1]
+    return starts, np.searchsorted(starts, np.arange(len(phase)), side="right") - 1
+
+
+def segment_predecessor(phase: np.ndarray) -> np.ndarray:
+    """For each tick, the label of the segment before the tick's own segment (its own in the first)."""
+    starts, seg = _segments(phase)
+    return np.r_[phase[0], phase[starts[1:] - 1]][seg]
 
 
 def segment_ends_in_rework(phase: np.ndarray, rework: np.ndarray) -> np.ndarray:
     """For each tick, whether the segment after the tick's own is a rework target of its phase."""
-    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
-    seg = np.searchsorted(starts, np.arange(len(phase)), side="right") - 1
-    nxt = np.r_[phase[starts[1:]], -1]  # the last segment has no successor
-    ends = np.array([n >= 0 and bool(rework[phase[s0], n]) for s0, n in zip(starts, nxt, strict=True)])
+    starts, seg = _segments(phase)
+    ends = np.r_[rework[phase[starts[:-1]], phase[starts[1:]]], False]  # the last segment: no successor
     return ends[seg]
 
 
