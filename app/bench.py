@@ -104,6 +104,8 @@ class _Tab:
 
 
 def _policy(catalog: Catalog):
+    """The catalog's TRACT checkpoint (loaded with its world checked), else a random-init model."""
+    from tract_core.eval.checkpoints import load_policy
     from tract_core.policy.config import PolicyConfig
     from tract_core.policy.model import build_model
     from tract_core.policy.runtime_policy import TractPolicy
@@ -115,7 +117,7 @@ def _policy(catalog: Catalog):
         return TractPolicy(
             build_model(cfg), cfg, device="cpu"
         ), "random-init tract (no checkpoint: timing only)"
-    return TractPolicy.from_checkpoint(path, device="cpu"), f"checkpoint {path.name}"
+    return load_policy(path, device="cpu").policy, f"checkpoint {path.name}"
 
 
 def _thread_cpu(proc: psutil.Process, session) -> float:
@@ -142,9 +144,10 @@ def bench_serve(args: argparse.Namespace) -> dict:
 
     policy, policy_name = _policy(Catalog())
     timed = TimedPolicy(policy)
+    env_config = EnvConfig(image_size=args.image_size, cameras=policy.cfg.cameras)
 
     def factory(run: RunConfig) -> ControlLoop:
-        return ControlLoop(WipeEnv(EnvConfig(image_size=args.image_size)), timed, variant=run.variant)
+        return ControlLoop(WipeEnv(env_config), timed, variant=run.variant)
 
     proc = psutil.Process(os.getpid())
     with tempfile.TemporaryDirectory(prefix="tract-bench-") as tmp:

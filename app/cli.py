@@ -10,6 +10,7 @@ from app.session import RunConfig, SessionConfig, Speed
 from app.stack import ServeConfig, Stack
 from app.teleop import TeleopAppConfig
 from tract_core.errors import UsageError
+from tract_core.world import parse_scene
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, help="policy checkpoint directory (default: shipped)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--friction", choices=FRICTIONS, default="nominal")
+    parser.add_argument("--scene", default="fixed", help="default holder pose of runs: fixed or randomized")
     parser.add_argument("--speed", choices=[s.value for s in Speed], default=Speed.REALTIME.value)
     parser.add_argument("--recordings", type=Path, default=Path("recordings"), help="where runs write .rrd")
     parser.add_argument(
@@ -41,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag} must be in 1..65535, got {port}")
     if args.port == args.viser_port:
         raise UsageError("--port and --viser-port must differ")
+    scene = parse_scene(args.scene)
     named = {}
     if args.checkpoint is not None:
         if not (args.checkpoint / "config.json").is_file():
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         host=args.host,
         port=args.port,
         viser_port=args.viser_port,
-        run=RunConfig(args.variant, next(iter(named), None), args.seed, args.friction),
+        run=RunConfig(args.variant, next(iter(named), None), args.seed, args.friction, scene),
         autostart=not args.no_autostart,
         speed=Speed(args.speed),
         results=args.results,

@@ -10,6 +10,7 @@ import viser
 from app.loops import FRICTIONS, VARIANTS, Catalog
 from app.session import Loop, RunConfig, Session, Speed, Status
 from tract_core.telemetry import TickRecord
+from tract_core.world import SCENES
 
 DEFAULT_CHECKPOINT = "(variant default)"
 
@@ -31,6 +32,7 @@ class ControlPanel:
         )
         self.seed = gui.add_number("seed", run.seed, min=0, max=2**31 - 1, step=1)
         self.friction = gui.add_dropdown("friction", FRICTIONS, initial_value=run.friction)
+        self.scene = gui.add_dropdown("scene", SCENES, initial_value=run.scene)
         speeds = tuple(s.value for s in Speed)
         self.speed = gui.add_dropdown("speed", speeds, initial_value=session.status.speed)
         self.start = gui.add_button("Start run")
@@ -49,6 +51,7 @@ class ControlPanel:
             checkpoint=None if ckpt == DEFAULT_CHECKPOINT else ckpt,
             seed=int(self.seed.value),
             friction=self.friction.value,
+            scene=self.scene.value,
         )
 
     def _control(self, which: str) -> None:
@@ -69,7 +72,8 @@ class ControlPanel:
 
     def show(self, st: Status) -> None:
         lines = [
-            f"**{st.state}** · {st.run.variant} · seed {st.run.seed} · {st.run.friction} · {st.speed}",
+            f"**{st.state}** · {st.run.variant} · seed {st.run.seed} · {st.run.friction} · "
+            f"{st.run.scene} scene · {st.speed}",
             f"tick {max(st.tick, 0)} · t = {st.sim_time:.1f} s · {st.tick_rate:.0f} ticks/s",
         ]
         if st.recording:

@@ -71,9 +71,9 @@ def control_loop_factory(catalog: Catalog) -> LoopFactory:
     def make(run: RunConfig) -> Loop:
         path = catalog.resolve(run)  # before importing torch: a missing checkpoint answers at once
         from tract_core.eval.checkpoints import load_policy
-        from tract_core.sim.env import EnvConfig, WipeEnv
+        from tract_core.sim.env import WipeEnv
 
         loaded = load_policy(path)
-        return loaded.loop(WipeEnv(EnvConfig(image_size=loaded.image_size)), run.variant)
+        return loaded.loop(WipeEnv(loaded.env_config()), run.variant)
 
     return make

@@ -27,10 +27,12 @@ from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
 from app.rerun_viewer import RerunViewer
 from app.session import InvalidRequest, RunConfig, Session, Speed, State, Status
 from tract_core.errors import UsageError
+from tract_core.world import SCENES
 
 STATIC = Path(__file__).resolve().parent.parent / "web_static"
 Variant = StrEnum("Variant", {v: v for v in VARIANTS})  # the runtime's six, as an OpenAPI enum
 Friction = StrEnum("Friction", {f: f for f in FRICTIONS})
+Scene = StrEnum("Scene", {s: s for s in SCENES})
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")]
 _RECORDING = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.rrd$")
 
@@ -46,6 +48,7 @@ class RunIn(_Strict):
     )
     seed: int = Field(0, ge=0, le=2**31 - 1)
     friction: Friction = Friction.nominal
+    scene: Scene | None = Field(None, description="holder pose (default: the current run's)")
 
 
 class StartIn(RunIn):
@@ -59,6 +62,7 @@ class ResetIn(_Strict):
     checkpoint: Name | None = None
     seed: int | None = Field(None, ge=0, le=2**31 - 1)
     friction: Friction | None = None
+    scene: Scene | None = None
 
 
 class StepIn(_Strict):
@@ -75,6 +79,7 @@ class StatusOut(BaseModel):
     checkpoint: str | None
     seed: int
     friction: str
+    scene: str
     speed: Speed
     tick: int
     sim_time: float
@@ -91,6 +96,7 @@ class StatusOut(BaseModel):
             checkpoint=r.checkpoint,
             seed=r.seed,
             friction=r.friction,
+            scene=r.scene,
             speed=st.speed,
             tick=st.tick,
             sim_time=st.sim_time,
@@ -182,7 +188,8 @@ def create_app(
     def start(body: StartIn | None = None) -> StatusOut:
         """Start a fresh episode (a new recording); rebuilds the loop if variant or checkpoint changed."""
         body = body or StartIn()
-        run = RunConfig(str(body.variant), body.checkpoint, body.seed, str(body.friction))
+        scene = str(body.scene or session.status.run.scene)
+        run = RunConfig(str(body.variant), body.checkpoint, body.seed, str(body.friction), scene)
         _check_checkpoint(run)
         session.start(run, paused=body.paused)
         return status()
@@ -214,6 +221,7 @@ def create_app(
             checkpoint=body.checkpoint if body.checkpoint is not None else cur.checkpoint,
             seed=body.seed if body.seed is not None else cur.seed,
             friction=str(body.friction or cur.friction),
+            scene=str(body.scene or cur.scene),
         )
         _check_checkpoint(run)
         session.reset(run)

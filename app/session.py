@@ -41,7 +41,7 @@ class Loop(Protocol):
     done: bool
     done_reason: str | None
 
-    def reset(self, seed: int, friction: str) -> Any: ...
+    def reset(self, seed: int, friction: str, scene: str) -> Any: ...
     def tick(self) -> TickRecord: ...
 
 
@@ -72,6 +72,7 @@ class RunConfig:
     checkpoint: str | None = None
     seed: int = 0
     friction: str = "nominal"
+    scene: str = "fixed"  # tract_core.world.SCENES
 
 
 @dataclass(frozen=True)
@@ -118,19 +119,24 @@ class Costs:
 
 
 class Session:
-    """Owns the sim thread. Public methods block until the sim thread has applied them."""
+    """Owns the sim thread. Public methods block until the sim thread has applied them.
+
+    ``run`` holds the settings before the first start (`tract serve`'s defaults): a reset, the
+    teleop loop and a start that leaves the scene out take them from the current run.
+    """
 
     def __init__(
         self,
         factory: LoopFactory,
         config: SessionConfig | None = None,
         listeners: Sequence[Listener] = (),
+        run: RunConfig | None = None,
     ) -> None:
         self.config = config or SessionConfig()
         self._factory = factory
         self._listeners = list(listeners)
         self._commands: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
-        self._status = Status()
+        self._status = Status(run=run or RunConfig())
         self._loop: Loop | None = None
         self._loop_key: tuple[str, str | None] | None = None
         self._recorder: RunRecorder | None = None
@@ -298,7 +304,7 @@ class Session:
                 self._drop_loop()
                 self._loop = self._factory(run)
                 self._loop_key = key
-            self._loop.reset(seed=run.seed, friction=run.friction)
+            self._loop.reset(seed=run.seed, friction=run.friction, scene=run.scene)
         except Exception as exc:
             reason = f"could not start {run.variant}: {exc}"
             self._status = Status(state=State.FAILED, run=run, speed=self._status.speed, reason=reason)
@@ -308,7 +314,9 @@ class Session:
         if self.config.record:
             path = default_path(self.config.recordings, run.variant, run.seed)
             self._recorder = RunRecorder(path, self.config.recorder)
-            self._recorder.event(f"start {run.variant} seed={run.seed} friction={run.friction}")
+            self._recorder.event(
+                f"start {run.variant} seed={run.seed} friction={run.friction} scene={run.scene}"
+            )
             recording = path.name
         for listener in self._listeners:
             listener.begin(self._loop, run)

@@ -88,7 +88,7 @@ class Stack:
         self.viser.initial_camera.position = (1.25, -0.85, 0.75)
         self.viser.initial_camera.look_at = (0.45, 0.0, 0.12)
         self.teleop = Teleop(c.teleop)
-        self.session = Session(self.teleop.factory(factory), c.session)
+        self.session = Session(self.teleop.factory(factory), c.session, run=c.run)
         tabs = self.viser.gui.add_tab_group()
         plots, cameras, run, teleop = (tabs.add_tab(n) for n in ("Plots", "Cameras", "Run", "Teleop"))
         self.live = LiveView(self.viser, plots, cameras, c.live)

@@ -257,10 +257,12 @@ class Teleop:
         return self.loop
 
     def _start(self, seed: int, friction: str) -> Status:
+        """A teleop episode in the session's current scene."""
         if self.session is None:
             raise RuntimeError("Teleop.attach() was not called")
         self.session.set_speed(Speed.REALTIME)
-        return self.session.start(RunConfig(variant=TELEOP, seed=int(seed), friction=friction))
+        scene = self.session.status.run.scene
+        return self.session.start(RunConfig(variant=TELEOP, seed=int(seed), friction=friction, scene=scene))
 
     def attach(self, server: viser.ViserServer, session: Session) -> TeleopPanel:
         """Build the viser panel and register it as a session listener."""

@@ -7,6 +7,7 @@ import pytest
 from tract_core.integrator import (
     Ack,
     Context,
+    FitOptions,
     IntegratorConfig,
     PhaseParams,
     RawChunk,
@@ -167,6 +168,55 @@ def test_directional_speed_recovery_suppresses_accumulation():
         assert out.e_tilde == pytest.approx(expected)
 
 
+def x_action(x: float, angle: float) -> np.ndarray:
+    """At x along world x, turned by ``angle`` about world x (= the body x of the pad-down pose), so
+    translation and rotation are parallel and δ_σ splits exactly into the two blocks."""
+    return np.array([x, 0.0, 0.0, angle, 0.0, 0.0, 0.5])
+
+
+@pytest.mark.parametrize(
+    ("moved", "turned"),
+    [(0.001, -0.002), (-0.0005, 0.005)],
+    ids=["translation-forward-rotation-back", "rotation-forward-translation-back"],
+)
+def test_a_block_moving_against_its_intent_adds_no_speed_recovery(moved, turned):
+    # The intent translates 2 mm and turns 0.01 rad per tick; the tool makes partial progress on one
+    # block and moves backwards on the other. Eq. (10)'s [·]_+ drops the backward block from R_t.
+    theta_p, theta_w, turn = 0.1, 0.2, 0.01
+    cfg = config(phases=tuple(PhaseParams(theta_p=theta_p, theta_w=theta_w) for _ in range(6)))
+    integ = ResponseDeficitIntegrator(cfg)
+    te = x_action(0.01, 0.0)
+    raw = RawChunk(np.stack([x_action(j * STEP, j * turn) for j in range(H)]), 1, KAPPA)
+    start, now = action_to_pose(x_action(0.0, 0.0))[0], action_to_pose(x_action(moved, turned))[0]
+    integ.step(tick=0, context=KAPPA, te_action=te, real_prev=None, real_now=start, raw_chunk=None, ack=None)
+    out = integ.step(
+        tick=1,
+        context=KAPPA,
+        te_action=te,
+        real_prev=start,
+        real_now=now,
+        raw_chunk=raw,
+        ack=Ack(KAPPA, 0, 1, True),
+    )
+    # The TE command stands still and one tick of motion spans no subspace, so d_t = unit(u_t).
+    u = np.array([STEP / SIGMA[0], turn / SIGMA[3]])  # σ units per tick, one entry per block
+    y = np.array([moved / SIGMA[0], turned / SIGMA[3]])
+    w_bar = u**2 / (u @ u)
+    rho = (y @ u) / (u @ u)
+    V = FPS * np.array([moved, turned])  # m/s, rad/s along each block's intent
+    r_t = w_bar @ (np.maximum(V, 0.0) / [theta_p, theta_w])
+    e_tilde = (1.0 - rho) * (1.0 - r_t)
+    assert 0.0 < rho < 1.0 and 0.0 < r_t < 1.0
+    # Without the clamp the backward block would lower R and raise ẽ by at least 0.04.
+    unclamped = (1.0 - rho) * (1.0 - w_bar @ (V / [theta_p, theta_w]))
+    assert unclamped - e_tilde > 0.04
+    assert out.event is None
+    assert out.rho == pytest.approx(rho, rel=1e-9) and out.e_resp == pytest.approx(1.0 - rho, rel=1e-9)
+    assert np.isclose(out.R, r_t, rtol=1e-9, atol=0.0)
+    assert out.e_tilde == pytest.approx(e_tilde, rel=1e-9)
+    assert out.s == pytest.approx(cfg.alpha(KAPPA.phase) * e_tilde, rel=1e-9)
+
+
 def test_context_change_resets():
     loop = Loop(ResponseDeficitIntegrator(config()))
     loop.step(0.01 * E, np.zeros(3))
@@ -318,8 +368,11 @@ def test_fit_estimates_sigma_and_phase_speed_thresholds():
     add(0, 2, np.zeros(3), np.array([0.03, 0.0, 0.0]), 0.0, 2)  # phase 2: one pair at 0.03 m/s ...
     add(1, 2, np.full(3, 5.0), np.array([0.06, 0.0, 0.0]), 0.0, 2)  # ... and one at 0.06 m/s
     actions = np.array(frames)
+    states = np.zeros((len(actions), 13))  # never in contact: every phase ends up inactive
     template = config()
-    cfg = fit_integrator_params(actions, np.array(phases), np.array(episodes), fps, template=template)
+    cfg = fit_integrator_params(
+        actions, states, np.array(phases), np.array(episodes), fps, template=template
+    ).config
     assert cfg.sigma == pytest.approx(np.maximum(actions[:, :6].std(axis=0), [1e-3] * 3 + [1e-2] * 3))
     assert cfg.phases[0].theta_p == pytest.approx(0.05)
     assert cfg.phases[0].theta_w == template.phases[0].theta_w  # no rotation in phase 0
@@ -327,5 +380,107 @@ def test_fit_estimates_sigma_and_phase_speed_thresholds():
     assert cfg.phases[1].theta_w == pytest.approx(0.25)
     # The jumps across the phase and episode boundaries are not demonstration speeds.
     assert cfg.phases[2].theta_p == pytest.approx(0.5 * 0.045)
-    assert cfg.phases[5] == template.phases[5]
+    assert cfg.phases[5] == dataclasses.replace(template.phases[5], active=False)
     assert IntegratorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+PRESS = np.array([0.0, 0.0, 0.012])  # the attractor sits below the board top: no lead along the motion
+WIPE_DIR = np.array([0.6, 0.8, 0.0])
+
+
+def line(n: int, start: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    return start + np.arange(n)[:, None] / FPS * velocity
+
+
+def demo(segments) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One episode from (phase, attractor [n, 3], TCP [n, 3], contact force [n] in N) segments."""
+    actions = np.concatenate(
+        [np.c_[att, np.zeros((len(att), 3)), np.ones(len(att))] for _, att, _, _ in segments]
+    )
+    states = np.zeros((len(actions), 13))
+    states[:, :3] = np.concatenate([tcp for _, _, tcp, _ in segments])
+    states[:, 11] = np.concatenate([np.broadcast_to(f, len(att)) for _, att, _, f in segments])
+    phases = np.concatenate([np.full(len(att), c) for c, att, _, _ in segments])
+    return actions, states, phases, np.zeros(len(actions), dtype=int)
+
+
+def wiping_demo(wipe_lead: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """P2 moves in free space; P3 wipes in contact, trailed by ``wipe_lead`` [100] along WIPE_DIR,
+    then pauses in contact 10 cm behind its attractor (not a push: the attractor stands still);
+    P4 presses without moving; P5 moves and touches the holder on its first 20 of 50 frames."""
+    p2 = line(40, np.array([0.3, 0.0, 0.2]), np.array([0.1, 0.0, 0.0]))
+    wipe = line(101, np.array([0.4, -0.1, 0.05]), 0.1 * WIPE_DIR)
+    pause = np.repeat(wipe[-1:], 24, axis=0)
+    p4 = np.repeat(pause[-1:], 30, axis=0)
+    p5 = line(50, np.array([0.5, 0.2, 0.1]), np.array([0.0, 0.05, 0.0]))
+    return demo(
+        [
+            (2, p2, p2 - 0.012 * np.array([1.0, 0.0, 0.0]), 0.5),
+            (3, wipe[:-1], wipe[:-1] - wipe_lead[:, None] * WIPE_DIR + PRESS, 15.0),
+            (3, pause, pause - 0.1 * WIPE_DIR + PRESS, 15.0),
+            (4, p4, p4 + PRESS, 15.0),
+            (5, p5, p5 - 0.01 * np.array([0.0, 1.0, 0.0]), np.r_[np.full(20, 15.0), np.zeros(30)]),
+        ]
+    )
+
+
+# Lead 12 mm on most wiping frames, 30 mm on every tenth (a push of 18 mm beyond the usual lead)
+# and one 50 mm spike, which the 0.95 quantile ignores.
+PUSHING = np.where(np.arange(100) % 10 == 0, 0.03, 0.012)
+PUSHING[55] = 0.05
+
+
+def test_fit_activates_only_contact_driven_phases_and_sizes_g_p_from_the_push():
+    template = config()
+    fit = fit_integrator_params(*wiping_demo(PUSHING), template=template)
+    cfg = fit.config
+    assert [p.active for p in cfg.phases] == [False, False, False, True, False, False]
+    report = [(p.pairs, p.contact_moving_fraction) for p in fit.phases]
+    # P3: 99 wiping pairs, the one into the pause (the attractor still moves) and 23 paused pairs.
+    assert report == [
+        (0, 0.0),
+        (0, 0.0),
+        (39, 0.0),
+        (123, pytest.approx(100 / 123)),
+        (29, 0.0),
+        (49, 20 / 49),
+    ]
+    p3 = fit.phases[3]
+    assert p3.lead_median == pytest.approx(0.012, abs=1e-12)  # the paused frames' 10 cm do not count
+    assert p3.lead_quantile == pytest.approx(0.03, abs=1e-12)
+    assert cfg.phases[3].g_p == pytest.approx(0.018, abs=1e-12)
+    assert cfg.phases[3].g_w == template.phases[3].g_w
+    assert fit.phases[5].lead_median == pytest.approx(0.01, abs=1e-12)
+    for c in (0, 1, 2, 4, 5):
+        assert not cfg.phases[c].active and cfg.phases[c].g_p == template.phases[c].g_p
+    assert json.loads(json.dumps(fit.report()))["phases"][3]["lead_quantile"] == pytest.approx(0.03)
+    assert IntegratorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    # A higher activation bar switches P3 off; a template that switches P3 off keeps it off.
+    strict = fit_integrator_params(*wiping_demo(PUSHING), options=FitOptions(active_fraction=0.9))
+    vetoed = fit_integrator_params(
+        *wiping_demo(PUSHING), template=config(phases=tuple(PhaseParams(active=c != 3) for c in range(6)))
+    )
+    assert not strict.config.phases[3].active and not vetoed.config.phases[3].active
+
+
+def test_fitted_g_p_is_floored_and_capped():
+    steady = fit_integrator_params(*wiping_demo(np.full(100, 0.012)))  # no push beyond the usual lead
+    assert steady.phases[3].lead_quantile - steady.phases[3].lead_median == pytest.approx(0.0, abs=1e-12)
+    assert steady.config.phases[3].g_p == 0.005
+    capped = fit_integrator_params(*wiping_demo(PUSHING), options=FitOptions(g_p_range=(0.005, 0.01)))
+    assert capped.config.phases[3].g_p == 0.01
+
+
+def test_a_fitted_inactive_phase_never_corrects():
+    cfg = fit_integrator_params(*wiping_demo(PUSHING)).config
+    place = dataclasses.replace(KAPPA, phase=5)
+    loop = Loop(ResponseDeficitIntegrator(cfg))
+    outs = [loop.step(0.01 * E, np.zeros(3), ctx=place), *stalled_ticks(loop, 30, ctx=place)]
+    assert {o.event for o in outs} == {"inactive"}
+    assert all(np.array_equal(o.command, action(0.01 * E)) and not o.delta_xi.any() for o in outs)
+    # The same stall while wiping (P3) is corrected with the fitted g_p.
+    loop = Loop(ResponseDeficitIntegrator(cfg))
+    loop.step(0.01 * E, np.zeros(3))
+    last = stalled_ticks(loop, 30)[-1]
+    assert last.s > 0.5
+    assert last.command[:3] - 0.01 * E == pytest.approx(last.s * 0.018 * E, abs=1e-12)

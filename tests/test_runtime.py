@@ -1,5 +1,7 @@
 """The control loop runs all six variants against the real MuJoCo scene with a stand-in policy."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -69,7 +71,7 @@ def test_variant_runs_with_valid_telemetry(env, name):
     for r, chunk in zip(records, policy.chunks, strict=True):
         assert r.variant == name and np.all(np.isfinite(r.command)) and np.all(np.isfinite(r.ee_pose))
         assert r.command[6] == r.policy_action[6]  # the gripper is never corrected
-        assert set(r.images) == {"external", "wrist"}
+        assert set(r.images) == set(env.config.cameras)
         if v.uses_phase:
             assert r.raw_phase is not None and r.accepted_phase is not None
             if r.transition:
@@ -98,6 +100,14 @@ def test_variant_runs_with_valid_telemetry(env, name):
         w = np.exp(-0.01 * np.arange(2))
         expected = (w[0] * policy.chunks[0][1] + w[1] * policy.chunks[1][0]) / w.sum()
         assert np.allclose(records[1].policy_action, expected)
+
+
+def test_tp_differs_from_tr_in_phase_authority_only():
+    # Paper, Experiments: "T_P-T_R changes runtime authority on a frozen routed policy", so T_P
+    # shares T_R's checkpoint and runs without the integrator.
+    tp, tr = VARIANTS["TP"], VARIANTS["TR"]
+    assert (tp.phase, tr.phase) == ("raw", "chronological")
+    assert dataclasses.replace(tp, name=tr.name, phase=tr.phase) == tr
 
 
 def test_policy_must_match_variant(env):

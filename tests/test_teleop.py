@@ -15,6 +15,7 @@ from tract_core.sim.env import EnvConfig, WipeEnv
 from tract_core.spaces import R_REF
 from tract_core.task_graph import WIPING_GRAPH, Phase
 from tract_core.teleop import RecState, Refused, TeleopConfig, TeleopLoop, first_illegal, pad_down
+from tract_core.world import BENCHMARK
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +150,7 @@ def test_a_stop_from_another_thread_ends_at_the_last_recorded_frame(tmp_path):
     try:
         loop = TeleopLoop(env, TeleopConfig(end_timeout=0.2))
         loop.arm()
-        loop.reset(seed=3, friction="perturbed")
+        loop.reset(seed=3, friction="perturbed", scene="randomized")
         loop.nudge([0.0, 0.0, -0.08])
         for _ in range(12):
             loop.tick()
@@ -175,6 +176,7 @@ def test_a_stop_from_another_thread_ends_at_the_last_recorded_frame(tmp_path):
         "perturbed",
     )
     assert row["phase_sequence"] == [0] and row["rework_count"] == 0 and row["success"] is False
+    assert (row["scene"], row["benchmark"]) == ("randomized", BENCHMARK) and ds.benchmark == BENCHMARK
     ep = ds.episode(0)
     np.testing.assert_array_equal(ep.action[-8:], np.array(actions, dtype=np.float32))
     assert ep.images["wrist"].shape == (20, 32, 32, 3)

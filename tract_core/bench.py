@@ -30,6 +30,10 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
     ),
     "eval": ("tract_core.eval.bench", "bench_eval", "eval trials per hour, 6 variants, 2 workers"),
     "serve": ("app.bench", "bench_serve", "dashboard ticks/s, per-tick scene/plot/rerun cost, click latency"),
+    "expert": ("tract_core.bench", "bench_expert", "scripted expert per friction and scene (docs/task.md)"),
+    "holder": ("tract_core.bench", "bench_holder", "lead-in check: release 2 cm off, seated? (docs/task.md)"),
+    "visibility": ("tract_core.bench", "bench_visibility", "residual-dirt pixels per view (docs/task.md)"),
+    "friction": ("tract_core.bench", "bench_friction", "physics-only friction precondition table"),
 }
 
 
@@ -41,11 +45,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--friction", default="nominal", choices=("nominal", "perturbed"))
+    parser.add_argument("--seeds", type=int, default=None, help="seeds SEED..SEED+N-1 (world checks)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (world checks)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise UsageError("--repeats must be >= 1")
+    if args.workers < 1 or (args.seeds is not None and args.seeds < 1):
+        raise UsageError("--workers and --seeds must be >= 1")
     module, func, _ = BENCHMARKS[args.name]
     result = getattr(importlib.import_module(module), func)(args)
     print(json.dumps(result, indent=2))
@@ -91,3 +99,37 @@ def bench_sim(args: argparse.Namespace) -> dict:
         }
     out["with_cameras_60hz"]["image_size"] = args.image_size
     return out
+
+
+def _seeds(args: argparse.Namespace, default: int) -> list[int]:
+    return list(range(args.seed, args.seed + (args.seeds or default)))
+
+
+def bench_expert(args: argparse.Namespace) -> dict:
+    """The scripted expert over 50 seeds, at both frictions, in the fixed and randomised scene."""
+    from tract_core.sim.checks import expert_table
+    from tract_core.sim.env import SCENES
+    from tract_core.sim.friction import CONDITIONS
+
+    return expert_table(_seeds(args, 50), list(CONDITIONS), list(SCENES), args.workers)
+
+
+def bench_holder(args: argparse.Namespace) -> dict:
+    """Release 2 cm off the slot in a random direction over 40 seeds: is the tool seated?"""
+    from tract_core.sim.checks import holder_check
+
+    return holder_check(_seeds(args, 40), 0.02, args.workers)
+
+
+def bench_visibility(args: argparse.Namespace) -> dict:
+    """Residual dirt of 3-20 % erased at the first inspection pose, 10 seeds."""
+    from tract_core.sim.checks import visibility_table
+
+    return visibility_table(_seeds(args, 10), image_size=args.image_size, workers=args.workers)
+
+
+def bench_friction(args: argparse.Namespace) -> dict:
+    """Nominal commands replayed open loop / constant lead / integrator at three frictions, 20 seeds."""
+    from tract_core.sim.checks import precondition_table
+
+    return precondition_table(_seeds(args, 20), workers=args.workers)

@@ -30,7 +30,7 @@ import numpy as np
 from mink.lie import SE3, SO3
 
 from tract_core.se3 import apply_body_twist, delta_sigma
-from tract_core.spaces import action_to_pose, pose_to_action
+from tract_core.spaces import ACTION_DIM, STATE_DIM, action_to_pose, pose_to_action
 from tract_core.task_graph import WIPING_GRAPH
 
 
@@ -345,45 +345,126 @@ class ResponseDeficitIntegrator:
         return v_hat, w_bar
 
 
+@dataclass(frozen=True)
+class FitOptions:
+    """The choices :func:`fit_integrator_params` makes where the paper only says that "task-specific
+    phase parameters are estimated only after this freeze" (docs/fidelity.md, "Fitting")."""
+
+    speed_fraction: float = 0.5  # θ = this x the median moving attractor speed
+    sigma_floor: tuple[float, float] = (1e-3, 1e-2)  # m, rad
+    moving_floor: tuple[float, float] = (1e-3, 1e-2)  # m/s, rad/s: slower pairs are pauses
+    contact_force: float = 3.0  # N, |F_ext| from which a frame is in contact
+    active_fraction: float = 0.5  # share of contact-moving pairs from which a phase is active
+    push_quantile: float = 0.95  # the lead quantile that measures a push
+    g_p_range: tuple[float, float] = (0.005, 0.03)  # m, floor and cap of a fitted g_p
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.active_fraction <= 1.0:
+            raise ValueError("active_fraction must lie in (0, 1]")
+        if not 0.5 <= self.push_quantile <= 1.0:
+            raise ValueError("push_quantile must lie in [0.5, 1]")
+        if not 0.0 < self.g_p_range[0] <= self.g_p_range[1]:
+            raise ValueError("g_p_range must be (floor, cap) with 0 < floor <= cap")
+
+
+@dataclass(frozen=True)
+class PhaseFit:
+    """What the demonstrations showed in one phase: the fit's report, not a runtime parameter."""
+
+    pairs: int  # consecutive frame pairs of one episode, both labelled with the phase
+    contact_moving_fraction: float  # share of those pairs in contact and moving
+    lead_median: float | None  # m, attractor lead on the contact-moving pairs (None: there are none)
+    lead_quantile: float | None  # m, its ``push_quantile`` quantile
+
+
+@dataclass(frozen=True)
+class IntegratorFit:
+    """The fitted config and, per phase, the measurements it was derived from."""
+
+    config: IntegratorConfig
+    phases: tuple[PhaseFit, ...]
+    options: FitOptions
+
+    def report(self) -> dict:
+        """JSON-ready report (the checkpoint's ``extra["integrator_fit"]``)."""
+        return {"options": asdict(self.options), "phases": [asdict(p) for p in self.phases]}
+
+
+def _attractor_lead(actions: np.ndarray, states: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(a_i - p_i) along the attractor heading a_{i+1} - a_i for moving frame pairs i, in m.
+
+    a_i is commanded at tick i, where the TCP was observed at p_i, so this is the spring offset
+    that command adds along the motion (in contact: what pushes the tool on)."""
+    heading = actions[pairs + 1, :3] - actions[pairs, :3]
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    return np.einsum("ij,ij->i", actions[pairs, :3] - states[pairs, :3], heading)
+
+
 def fit_integrator_params(
     actions: np.ndarray,
+    states: np.ndarray,
     phases: np.ndarray,
     episode_index: np.ndarray,
     fps: float = 30.0,
     *,
     template: IntegratorConfig | None = None,
-    speed_fraction: float = 0.5,
-    sigma_floor: tuple[float, float] = (1e-3, 1e-2),
-    moving_floor: tuple[float, float] = (1e-3, 1e-2),
-) -> IntegratorConfig:
-    """Fit σ and the per-phase speed thresholds θ from demonstrations; the rest comes from ``template``.
+    options: FitOptions = FitOptions(),
+) -> IntegratorFit:
+    """Fit σ and, per phase, θ, ``active`` and g_p of Eqs. (10) and (12) from the demonstrations.
 
-    σ: per-dimension std of the 6 pose dims of the action over all frames (the statistic the action
-    normaliser uses), floored at ``sigma_floor`` (m, rad) so a constant dimension cannot divide by 0.
-    θ_{b,c}: ``speed_fraction`` x the median attractor speed of block b over the moving frame pairs
-    of phase c (consecutive frames of one episode, both labelled c, speed above ``moving_floor``
-    m/s or rad/s). A phase with no moving pair keeps the template's θ.
+    ``actions`` [T, 7] and raw ``states`` [T, 13] (tract_core.spaces) are frame-aligned: state t is
+    the observation at tick t, action t the command sent at tick t. A frame pair is two consecutive
+    frames of one episode with the same phase label; pairs across a boundary are not demonstration
+    motion. The rest of the config comes from ``template``.
+
+    - σ: per-dimension std of the 6 pose dims of the action over all frames (the statistic the
+      action normaliser uses), floored at ``sigma_floor`` so a constant dimension cannot divide by 0.
+    - θ_{b,c}: ``speed_fraction`` x the median attractor speed of block b over the moving pairs of
+      phase c (speed above ``moving_floor``); a phase with no moving pair keeps the template's θ.
+    - active_c: the integrator exists for contact-driven motion, so phase c is active only where at
+      least ``active_fraction`` of its pairs are contact-moving: |F_ext| ≥ ``contact_force`` and the
+      attractor translating above the moving floor. A phase the template switches off stays off.
+    - g_p,c of an active phase: the lead quantile ``push_quantile`` minus the median lead over its
+      contact-moving pairs (:func:`_attractor_lead`), i.e. the extra lead the demonstrator used
+      when pushing beyond its usual one, clipped to ``g_p_range``. g_ω keeps the template's value.
+      An inactive phase keeps the template's g.
     """
-    actions = np.asarray(actions, dtype=float)
-    phases = np.asarray(phases)
-    episode_index = np.asarray(episode_index)
-    if actions.ndim != 2 or actions.shape[1] != 7 or len(phases) != len(actions) != len(episode_index):
-        raise ValueError("actions must be [T, 7] with phases and episode_index of length T")
+    actions, states = np.asarray(actions, dtype=float), np.asarray(states, dtype=float)
+    phases, episode_index = np.asarray(phases), np.asarray(episode_index)
+    T = len(actions)
+    if actions.shape != (T, ACTION_DIM) or states.shape != (T, STATE_DIM):
+        raise ValueError(f"actions must be [T, {ACTION_DIM}] and states [T, {STATE_DIM}]")
+    if len(phases) != T or len(episode_index) != T:
+        raise ValueError("phases and episode_index must have one entry per frame")
     base = template or IntegratorConfig()
-    std = actions[:, :6].std(axis=0)
-    sigma = np.maximum(std, np.repeat(sigma_floor, 3))
+    sigma = np.maximum(actions[:, :6].std(axis=0), np.repeat(options.sigma_floor, 3))
 
     pair = (episode_index[1:] == episode_index[:-1]) & (phases[1:] == phases[:-1])
     lin = np.linalg.norm(np.diff(actions[:, :3], axis=0), axis=1) * fps
     rots = [SO3.exp(r) for r in actions[:, 3:6]]
     ang = np.array([np.linalg.norm((a.inverse() @ b).log()) for a, b in pairwise(rots)]) * fps
+    contact = np.linalg.norm(states[:-1, 9:12], axis=1) >= options.contact_force
+    contact_moving = contact & (lin > options.moving_floor[0])
 
-    fitted = []
+    fitted, report = [], []
     for c, p in enumerate(base.phases):
+        in_c = pair & (phases[:-1] == c)
         theta = [p.theta_p, p.theta_w]
         for b, speed in enumerate((lin, ang)):
-            moving = speed[pair & (phases[:-1] == c) & (speed > moving_floor[b])]
+            moving = speed[in_c & (speed > options.moving_floor[b])]
             if moving.size:
-                theta[b] = speed_fraction * float(np.median(moving))
-        fitted.append(replace(p, theta_p=theta[0], theta_w=theta[1]))
-    return replace(base, sigma=tuple(float(x) for x in sigma), phases=tuple(fitted), fps=fps)
+                theta[b] = options.speed_fraction * float(np.median(moving))
+        pushes = np.flatnonzero(in_c & contact_moving)
+        fraction = pushes.size / in_c.sum() if in_c.any() else 0.0
+        active = p.active and bool(fraction >= options.active_fraction)
+        median = quantile = None
+        g_p = p.g_p
+        if pushes.size:
+            lead = _attractor_lead(actions, states, pushes)
+            median, quantile = float(np.median(lead)), float(np.quantile(lead, options.push_quantile))
+            if active:
+                g_p = float(np.clip(quantile - median, *options.g_p_range))
+        fitted.append(replace(p, active=active, g_p=g_p, theta_p=theta[0], theta_w=theta[1]))
+        report.append(PhaseFit(int(in_c.sum()), float(fraction), median, quantile))
+    config = replace(base, sigma=tuple(float(x) for x in sigma), phases=tuple(fitted), fps=fps)
+    return IntegratorFit(config, tuple(report), options)

@@ -58,7 +58,7 @@ VARIANTS: dict[str, Variant] = {
     for v in (
         Variant("A0", "act", "none", integrator=False),
         Variant("A1", "act_phase", "chronological", integrator=False),
-        Variant("TP", "tract", "raw", integrator=True),
+        Variant("TP", "tract", "raw", integrator=False),
         Variant("TU", "flat", "chronological", integrator=True),
         Variant("TR", "tract", "chronological", integrator=False),
         Variant("TF", "tract", "chronological", integrator=True),
@@ -110,10 +110,10 @@ class ControlLoop:
         self.done_reason: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
-    def reset(self, seed: int | None = None, friction: str = "nominal") -> dict:
+    def reset(self, seed: int | None = None, friction: str = "nominal", scene: str = "fixed") -> dict:
         """Start a new episode: env, policy state, Manager, ensemble, integrator, lineage."""
-        self.obs, self.info = self.env.reset(seed=seed, options={"friction": friction})
-        self.seed, self.friction = seed, friction
+        self.obs, self.info = self.env.reset(seed=seed, options={"friction": friction, "scene": scene})
+        self.seed, self.friction, self.scene = seed, friction, scene
         self.policy.reset()
         if self.manager is not None:
             self.manager.reset()

@@ -44,6 +44,7 @@ from tract_core.spaces import R_REF, rotvec_from_matrix
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.telemetry import TickRecord
 from tract_core.wipe_metric import wipe_completion
+from tract_core.world import BENCHMARK
 
 TELEOP = "teleop"  # the run variant name under which the dashboard's session drives this loop
 
@@ -202,6 +203,8 @@ class EpisodeRecorder:
         meta = {
             "seed": self.seed,
             "friction": info["friction"],
+            "scene": info["scene"],
+            "benchmark": BENCHMARK,
             "source": "teleop",
             "success": bool(
                 legal
@@ -278,13 +281,13 @@ class TeleopLoop:
         self._events: list[str] = []
 
     # ---------------------------------------------------------------- Loop protocol (sim thread)
-    def reset(self, seed: int | None = None, friction: str = "nominal") -> dict:
+    def reset(self, seed: int | None = None, friction: str = "nominal", scene: str = "fixed") -> dict:
         """A fresh episode; an armed recorder starts recording it, a running recording is stopped first."""
         with self._lock:
             if self.recorder.state is RecState.RECORDING:
                 self._stop()
             self._finish_end()
-        obs, info = self.env.reset(seed=seed, options={"friction": friction})
+        obs, info = self.env.reset(seed=seed, options={"friction": friction, "scene": scene})
         with self._lock:
             self._sim_thread = threading.get_ident()
             self._obs, self._info = obs, info
@@ -298,7 +301,7 @@ class TeleopLoop:
             self.done, self.done_reason = False, None
             if self.recorder.state is RecState.ARMED:
                 self.recorder.start(seed, friction, self.env.render_board())
-                self._events.append(f"record start seed={seed} friction={friction}")
+                self._events.append(f"record start seed={seed} friction={friction} scene={scene}")
         return obs
 
     def tick(self) -> TickRecord:

@@ -37,6 +37,7 @@ function runBody() {
     variant: $("variant").value,
     seed: Number($("seed").value),
     friction: $("friction").value,
+    scene: $("scene").value,
   };
   if ($("checkpoint").value) body.checkpoint = $("checkpoint").value;
   return body;
@@ -48,7 +49,7 @@ function renderStatus(st) {
   box.dataset.state = st.state;
   box.dataset.tick = st.tick;
   const lines = [
-    `${st.state} · ${st.variant} · seed ${st.seed} · ${st.friction} · ${st.speed}`,
+    `${st.state} · ${st.variant} · seed ${st.seed} · ${st.friction} · ${st.scene} scene · ${st.speed}`,
     `tick ${Math.max(st.tick, 0)} · t = ${st.sim_time.toFixed(1)} s · ${st.tick_rate.toFixed(0)} ticks/s`,
   ];
   if (st.recording) lines.push(`recording ${st.recording}`);
@@ -133,6 +134,7 @@ async function init() {
   $("variant").value = st.variant;
   $("seed").value = st.seed;
   $("friction").value = st.friction;
+  $("scene").value = st.scene;
   $("speed").value = st.speed;
   renderStatus(st);
 

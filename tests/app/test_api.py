@@ -59,6 +59,8 @@ def test_openapi_documents_every_endpoint(client):
         ("post", "/api/session/start", {"seed": -1}, 422, "seed"),
         ("post", "/api/session/start", {"seed": "zero"}, 422, "seed"),
         ("post", "/api/session/start", {"friction": "icy"}, 422, "friction"),
+        ("post", "/api/session/start", {"scene": "tilted"}, 422, "scene"),
+        ("post", "/api/session/reset", {"scene": "tilted"}, 422, "scene"),
         ("post", "/api/session/start", {"speed": "max"}, 422, "speed"),  # unknown field
         ("post", "/api/session/start", {"checkpoint": "../../etc"}, 422, "checkpoint"),
         ("post", "/api/session/start", {"checkpoint": "nope"}, 400, "unknown checkpoint"),
@@ -100,6 +102,15 @@ def test_session_control_and_telemetry(client):
     client.post("/api/session/step", json={"n": 2})
     t = client.get("/api/telemetry/latest").json()
     assert t["gamma"] is None and t["scalars"]["accepted_phase"] is None  # ACT has no phase, no route
+
+
+def test_the_scene_is_a_run_setting(client):
+    st = client.post("/api/session/start", json={"scene": "randomized", "paused": True}).json()
+    assert (st["state"], st["scene"]) == ("paused", "randomized")
+    assert client.post("/api/session/start", json={"paused": True}).json()["scene"] == "randomized"
+    assert client.post("/api/session/reset", json={"seed": 2}).json()["scene"] == "randomized"
+    assert client.post("/api/session/reset", json={"scene": "fixed"}).json()["scene"] == "fixed"
+    assert client.get("/api/session").json()["scene"] == "fixed"
 
 
 def test_recordings_results_and_rerun_viewer(client, tmp_path):

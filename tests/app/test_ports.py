@@ -1,4 +1,4 @@
-"""`tract serve` listens on loopback only by default and refuses a taken port in one line."""
+"""`tract serve` listens on loopback only by default and refuses a taken port or a bad flag in one line."""
 
 from __future__ import annotations
 
@@ -29,6 +29,12 @@ def test_taken_port_is_a_one_line_error(taken, flag, capsys, tmp_path):
     assert code == 2
     assert err.count("\n") == 0
     assert f"cannot listen on 127.0.0.1:{taken}" in err and f"choose another with {flag}" in err
+
+
+def test_bad_scene_is_a_one_line_error(capsys, tmp_path):
+    code = main(["serve", "--scene", "tilted", "--port", str(free_port()), "--recordings", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "--scene must be fixed or randomized" in err
 
 
 def test_default_binding_is_loopback_only(stack):

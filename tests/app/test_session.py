@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import pytest
 from standin_loop import stand_in_factory
@@ -40,6 +41,27 @@ def test_step_pause_resume_reset(session):
         session.step(1)  # stepping needs a paused run
     st = session.reset(RunConfig(variant="A0", seed=4))
     assert st.state is State.PAUSED and st.tick == -1 and st.run.variant == "A0"
+
+
+def test_the_run_scene_reaches_the_env_and_the_recording(tmp_path):
+    loops = []
+    make = stand_in_factory()
+
+    def factory(run: RunConfig):
+        loops.append(make(run))
+        return loops[-1]
+
+    s = Session(factory, SessionConfig(recordings=tmp_path), run=RunConfig(scene="randomized"))
+    try:
+        assert s.status.run.scene == "randomized"  # tract serve --scene, before any run started
+        first = s.reset()  # the session's settings
+        assert first.run.scene == "randomized" and loops[-1].info["scene"] == "randomized"
+        st = s.reset(replace(first.run, scene="fixed"))
+        assert st.run.scene == "fixed" and loops[-1].info["scene"] == "fixed" and len(loops) == 1
+    finally:
+        s.close()
+    events = read_series(tmp_path / first.recording, "events/run")["text"].explode().to_list()
+    assert events[0] == "start TF seed=0 friction=nominal scene=randomized"
 
 
 def test_recording_holds_what_the_loop_produced(session):

@@ -245,6 +245,7 @@ def test_teleop_api(rig, tmp_path):
     with TestClient(rig.stack.app) as c:
         assert c.get("/api/teleop").json() is None
         assert "/api/teleop/record" in c.get("/openapi.json").json()["paths"]
+        assert c.post("/api/session/reset", json={"scene": "randomized"}).json()["scene"] == "randomized"
         for body in ({"seed": -1}, {"friction": "icy"}, {"speed": "max"}):
             assert c.post("/api/teleop/record", json=body).status_code == 422
         st = c.post("/api/teleop/record", json={"seed": 4}).json()
@@ -273,6 +274,8 @@ def test_teleop_api(rig, tmp_path):
         r = c.post("/api/teleop/save", json={"dataset": "link"})
         assert r.status_code == 400 and "relative path under" in r.json()["detail"]
         assert c.post("/api/teleop/save", json={"dataset": "mine/d1"}).json()["episode_index"] == 0
+        saved = LeRobotDataset(teleop.dataset_path("mine/d1"))
+        assert saved.episodes["scene"].to_list() == ["randomized"]  # teleop runs in the session's scene
         rows = c.get("/api/teleop/episodes", params={"dataset": "mine/d1"}).json()
         assert [(r["source"], r["length"], r["phase_sequence"]) for r in rows] == [("teleop", n, [0, 1])]
         assert c.get("/api/teleop/episodes", params={"dataset": "nope"}).status_code == 404

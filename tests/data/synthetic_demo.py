@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from tract_core.data.episode import Episode
+from tract_core.world import BENCHMARK, SCENES
 
 PHASES = (0, 1, 2, 3, 4, 2, 3, 4, 5)  # one re-wipe (P4 -> P2)
 VIDEO_MAE = 3.0  # grey levels of decoded frames; measured ~0.7-1.2 for VP9 yuv444p CRF 20 at 64x64
@@ -50,6 +51,8 @@ def make_episode(
                 "patches": [[0.1, 0.2]],
             },
             "source": source,
+            "benchmark": BENCHMARK,
+            "scene": SCENES[seed % 2],
             "success": bool(seed % 2 == 0),
             "wipe_completion": float(90 + seed % 10),
         },

@@ -12,6 +12,7 @@ import pytest
 from tract_core.cli import main
 from tract_core.data.lerobot import LeRobotDataset
 from tract_core.task_graph import WIPING_GRAPH
+from tract_core.world import BENCHMARK, CAMERAS
 
 
 @pytest.fixture(autouse=True)
@@ -39,6 +40,7 @@ def test_negative_episodes_exit_2_with_one_line(tmp_path: Path) -> None:
         (["--workers", "0"], "--workers must be at least 1"),
         (["--seed", "-3"], "--seed must be non-negative"),
         (["--image-size", "4"], "--image-size must be at least 16"),
+        (["--scene", "tilted"], "--scene must be fixed or randomized, got 'tilted'"),
     ],
 )
 def test_bad_numbers_exit_2_with_one_line(tmp_path: Path, capsys, args: list[str], reason: str) -> None:
@@ -65,16 +67,19 @@ def _check_dataset(root: Path, n: int, first_seed: int) -> LeRobotDataset:
         assert WIPING_GRAPH.is_legal_sequence(phases), f"episode {i}: illegal phases"
         assert phases[-1] == 5
     ep = ds.episode(0)
-    assert set(ep.images) == {"external", "wrist"} and ep.images["wrist"].shape[1:] == (64, 64, 3)
+    assert set(ep.images) == set(CAMERAS) and ep.images["wrist"].shape[1:] == (64, 64, 3)
     assert ds.episodes["source"].to_list() == ["scripted"] * n
     return ds
 
 
 def test_two_expert_episodes_load_with_legal_phases(tmp_path: Path) -> None:
-    r = _demos("--out", str(tmp_path / "D"), "--episodes", "2", "--seed", "1", "--workers", "2")
+    args = ("--out", str(tmp_path / "D"), "--episodes", "2", "--seed", "1", "--workers", "2")
+    r = _demos(*args, "--scene", "randomized")
     assert r.returncode == 0, r.stderr
-    assert "success" in r.stdout and "frames" in r.stdout
+    assert "success" in r.stdout and "frames" in r.stdout and "randomized scene" in r.stdout
     ds = _check_dataset(tmp_path / "D", 2, first_seed=1)
+    assert ds.episodes["scene"].to_list() == ["randomized"] * 2 and ds.scenes == ["randomized"]
+    assert ds.episodes["benchmark"].to_list() == [BENCHMARK] * 2 and ds.benchmark == BENCHMARK
     assert set(ds.episodes["data/file_index"]) == {0}  # consolidated
     frames = pl.read_parquet(tmp_path / "D" / "data" / "chunk-000" / "file-000.parquet")
     assert len(frames) == ds.num_frames

@@ -13,6 +13,7 @@ from synthetic_demo import VIDEO_MAE, make_episode
 from tract_core.data.lerobot import DatasetConfig, LeRobotDataset, LeRobotWriter, rework_count
 from tract_core.errors import UsageError
 from tract_core.spaces import ACTION_NAMES, STATE_NAMES
+from tract_core.world import BENCHMARK, LEGACY_BENCHMARK, SCENES
 
 LENGTHS = (40, 55, 31)
 
@@ -78,6 +79,7 @@ def test_info_and_features(dataset) -> None:
         200,
     )
     assert info["splits"] == {"train": "0:3"}
+    assert info["tract"] == {"benchmark": BENCHMARK}
     f = info["features"]
     assert f["observation.state"]["names"] == list(STATE_NAMES) and f["observation.state"]["shape"] == [13]
     assert f["action"]["names"] == list(ACTION_NAMES) and f["action"]["shape"] == [7]
@@ -115,6 +117,7 @@ def test_frames_columns_dtypes_and_boundaries(dataset) -> None:
         assert row["rework_count"] == rework_count(ep.phase) == 1
         assert row["phase_sequence"] == [0, 1, 2, 3, 4, 2, 3, 4, 5]
         assert json.loads(row["friction"]) == ep.meta["friction"]
+        assert (row["benchmark"], row["scene"]) == (BENCHMARK, ep.meta["scene"])
         v = "videos/observation.images.external/"
         assert row[v + "to_timestamp"] - row[v + "from_timestamp"] == pytest.approx(len(ep) / 30)
     tasks = pl.read_parquet(root / "meta/tasks.parquet")
@@ -157,6 +160,52 @@ def test_append_across_writers_and_tasks(dataset) -> None:
     assert ds.episode_frames(3)["task_index"].unique().to_list() == [1]
     assert ds.episodes["source"].to_list() == ["scripted"] * 3 + ["teleop"]
     assert ds.episodes["data/file_index"].to_list() == [0, 1, 2, 3]
+
+
+def test_the_dataset_records_its_world(dataset) -> None:
+    root, eps = dataset
+    ds = LeRobotDataset(root)
+    assert ds.benchmark == BENCHMARK
+    scenes = ds.episodes["scene"].to_list()
+    assert scenes == [e.meta["scene"] for e in eps] == ["fixed", "randomized", "fixed"]
+    assert ds.scenes == list(SCENES)
+
+
+def _snapshot(root: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for p in root.rglob("*") if p.is_file() and ".tract" not in p.parts}
+
+
+def test_append_refuses_another_benchmark_and_writes_nothing(dataset) -> None:
+    root, _ = dataset
+    before = _snapshot(root)
+    other = make_episode(8, 12)
+    other.meta["benchmark"] = "wipe-v9"
+    with pytest.raises(UsageError, match=f"benchmark wipe-v9, .* holds {BENCHMARK} episodes") as err:
+        LeRobotWriter(root).append(other)
+    assert "\n" not in str(err.value)
+    assert _snapshot(root) == before
+    _assert_no_stray_files(root)
+
+
+def test_a_dataset_from_before_the_benchmark_reads_as_wipe_v1(dataset) -> None:
+    root, _ = dataset
+    info_path = root / "meta/info.json"
+    info = json.loads(info_path.read_text())
+    del info["tract"]  # what a dataset written before the benchmark was recorded holds
+    info_path.write_text(json.dumps(info))
+    assert LeRobotDataset(root).benchmark == LEGACY_BENCHMARK
+    before = _snapshot(root)
+    with pytest.raises(UsageError, match=f"holds {LEGACY_BENCHMARK} episodes"):
+        LeRobotWriter(root).append(make_episode(8, 12))
+    assert _snapshot(root) == before
+
+
+def test_append_needs_the_world_in_the_meta(tmp_path: Path) -> None:
+    ep = make_episode(0, 10)
+    del ep.meta["scene"]
+    with pytest.raises(ValueError, match="scene"):
+        LeRobotWriter(tmp_path / "ds").append(ep)
+    assert not (tmp_path / "ds" / "meta").exists()
 
 
 def test_append_refuses_a_different_camera_shape(dataset) -> None:

@@ -13,6 +13,7 @@ from tract_core.data.episode import Episode
 from tract_core.data.lerobot import LeRobotWriter
 from tract_core.eval.audit import PAPER, boundary_targets, format_audit
 from tract_core.task_graph import WIPING_GRAPH
+from tract_core.world import BENCHMARK, CAMERAS
 
 H = 30
 RUNS = ((0, 20), (1, 15), (2, 25), (3, 40), (4, 10), (2, 8), (3, 12), (4, 6), (5, 24))  # one re-wipe
@@ -26,7 +27,7 @@ def _episode(seed: int) -> Episode:
     state = np.tile([0.5, 0.0, 0.2, 0, 0, 0, 0, 0, 0, 0, 0, 2.0, 0.04], (T, 1)).astype(np.float32)
     action = np.tile([0.5, 0.0, 0.2, 0, 0, 0, 0.5], (T, 1)).astype(np.float32)
     return Episode(
-        images={"external": img, "wrist": img[:, ::-1]},
+        images={c: np.roll(img, v, axis=2) for v, c in enumerate(CAMERAS)},
         state=state,
         action=action,
         phase=phase,
@@ -34,6 +35,8 @@ def _episode(seed: int) -> Episode:
             "seed": seed,
             "friction": {"condition": "nominal"},
             "source": "scripted",
+            "benchmark": BENCHMARK,
+            "scene": "fixed",
             "success": True,
             "wipe_completion": 100.0,
         },

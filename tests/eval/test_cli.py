@@ -63,11 +63,15 @@ def test_eval_writes_every_output(tmp_path):
             str(root),
             "--time-limit",
             "2",
+            "--scene",
+            "randomized",
             "--no-progress",
         ]
     )
     assert rc == 0
     df = _check_outputs(out, ["TF", "TR"], 1)
+    assert df["scene"].to_list() == ["randomized"] * 2  # as the env reports it; the checkpoints saw none
+    assert "## Friction: nominal, scene: randomized" in (out / "table.md").read_text()
     assert set(df["end_reason"]) <= {"time_limit", "stall", "diverged"}  # an untrained policy cannot finish
     assert not df["success"].any()
     assert df["duration_s"].max() <= 2.0 + 1e-9
@@ -75,6 +79,11 @@ def test_eval_writes_every_output(tmp_path):
 
 def test_eval_rejects_bad_input(tmp_path, capsys):
     root = random_checkpoints(tmp_path / "ckpt")
+    bad_scene = ["eval", "--variants", "TF", "--scene", "tilted", "--checkpoints", str(root)]
+    assert main([*bad_scene, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scene must be fixed or randomized, got 'tilted'" in err
+    assert not (tmp_path / "o").exists()
     assert main(["eval", "--variants", "TX", "--out", str(tmp_path / "o")]) == 2
     assert main(["eval", "--variants", "A0", "--out", str(tmp_path / "o"), "--checkpoints", str(root)]) == 2
     assert "act" in capsys.readouterr().err  # A0's checkpoint directory is missing

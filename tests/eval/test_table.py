@@ -19,7 +19,7 @@ PAPER = {
 }
 
 
-def _rows(tmp_path) -> list[dict]:
+def _rows(tmp_path, scene: str = "fixed") -> list[dict]:
     rng = np.random.default_rng(0)
     (tmp_path / "boards").mkdir(exist_ok=True)
     rows = []
@@ -34,6 +34,7 @@ def _rows(tmp_path) -> list[dict]:
                     "trial_id": tid,
                     "variant": variant,
                     "friction": "nominal",
+                    "scene": scene,
                     "seed": i,
                     "success": i < k_success,
                     "wipe_completion": w,
@@ -64,6 +65,7 @@ def test_summary_matches_counts(tmp_path):
 def test_markdown_has_table_one_columns(tmp_path):
     md = format_table(summarise(trials_frame(_rows(tmp_path))))
     assert HEADER in md
+    assert "## Friction: nominal, scene: fixed (10 trials per variant)" in md
     lines = {line.split(" | ")[0]: line for line in md.splitlines() if line.startswith("| ")}
     assert lines["| T_R: TRACT, integrator off"] == (
         "| T_R: TRACT, integrator off | 6/10 (31.3–83.2%) | 77.08 [64.44, 98.60] | 0/10 (0.0–27.8%) "
@@ -71,6 +73,17 @@ def test_markdown_has_table_one_columns(tmp_path):
     )
     assert "| T_F: full TRACT | 10/10 (72.2–100.0%) | 99.00 [88.75, 100.00] |" in lines["| T_F: full TRACT"]
     assert lines["| A0: ACT"].split(" | ")[3] == "N/D"
+
+
+def test_each_scene_gets_its_own_table(tmp_path):
+    rows = _rows(tmp_path) + [r | {"trial_id": f"{r['trial_id']}_r"} for r in _rows(tmp_path, "randomized")]
+    s = summarise(trials_frame(rows))
+    assert s.select("scene", "variant").rows() == [
+        (scene, v) for scene in ("fixed", "randomized") for v in ("TR", "TF", "A0")
+    ]
+    md = format_table(s)
+    fixed, randomized = md.index("scene: fixed"), md.index("scene: randomized")
+    assert md.count("| T_R: TRACT, integrator off") == 2 and fixed < randomized
 
 
 def test_verdicts_from_another_source_replace_the_reviewer(tmp_path):

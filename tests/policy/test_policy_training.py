@@ -10,7 +10,7 @@ from tract_core.policy.config import ARCHS
 from tract_core.policy.losses import ARCH_STAGES, StageSpec
 from tract_core.policy.model import TractModel, build_model
 
-STEPS = 25
+STEPS = 40  # with three views 25 steps left N2's overlap term where it started (flat, tract)
 
 
 def _terms(model: TractModel, batch: dict, spec: StageSpec) -> dict[str, float]:

@@ -5,7 +5,7 @@ import pytest
 
 from tract_core.eval.checkpoints import default_checkpoint_root, load_policy
 from tract_core.policy.config import ARCHS
-from tract_core.sim.env import EnvConfig, WipeEnv
+from tract_core.sim.env import WipeEnv
 
 ROOT = default_checkpoint_root()
 
@@ -25,7 +25,7 @@ def test_shipped_checkpoint_is_complete(arch):
 
 def test_shipped_tract_gamma_is_monotone_on_real_observations():
     loaded = load_policy(ROOT / "tract", device="cpu")
-    env = WipeEnv(EnvConfig(image_size=loaded.image_size, time_limit=60))
+    env = WipeEnv(loaded.env_config(time_limit=60))
     loop = loaded.loop(env, "TF")
     loop.reset(seed=5)
     try:

@@ -1,8 +1,9 @@
 import mujoco
 import numpy as np
+import pytest
 
 from tract_core.sim.dirt import CLEAN_RGB, INK_RGB, DirtLayer
-from tract_core.sim.env import WipeEnv
+from tract_core.sim.env import EnvConfig, WipeEnv
 
 
 def _place_pad(env: WipeEnv, xy, z_gap: float) -> None:
@@ -81,4 +82,30 @@ def test_tilted_pad_wipes_only_where_it_touches():
     cols = ~dirt.mask.all(axis=0)
     assert xs[cols].max() < 0.55 + 0.03  # the raised end left its dirt
     assert xs[cols].min() < 0.55 - 0.04
+    env.close()
+
+
+def test_keep_replaces_the_dirt():
+    """``keep`` makes a mask the dirt: mask, texture and version change, ``initial`` does not, and the
+    renderer shows the new marker (the version bump triggers the texture upload)."""
+    env = WipeEnv(EnvConfig(render=False))
+    env.reset(seed=0)
+    dirt = env.dirt
+    full, initial, v = dirt.mask.copy(), dirt.initial, dirt.version
+    assert initial == full.sum()
+    dark = lambda: (env.render_board().mean(axis=2) < 100).mean()  # noqa: E731
+    assert dark() == pytest.approx(full.mean(), abs=0.02)
+    part = full.copy()
+    part[:, : part.shape[1] // 2 + 10] = False  # erase the left half and a bit
+    assert 0 < part.sum() < full.sum()
+    kept = part.copy()
+    dirt.keep(part)
+    part[:] = False  # keep copied the mask
+    assert np.array_equal(dirt.mask, kept) and dirt.version == v + 1 and dirt.initial == initial
+    assert dirt.remaining == pytest.approx(kept.sum() / initial)
+    assert np.all(dirt.texture[kept] == INK_RGB) and np.all(dirt.texture[~kept] == CLEAN_RGB)
+    assert dark() == pytest.approx(kept.mean(), abs=0.02) and dark() < full.mean() - 0.01
+    dirt.keep(np.zeros_like(full))
+    assert dirt.version == v + 2 and dirt.remaining == 0.0 and dirt.initial == initial
+    assert np.all(dirt.texture == CLEAN_RGB) and dark() == 0.0
     env.close()

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from tract_core.sim.controller import ImpedanceGains
-from tract_core.sim.friction import FrictionConfig, sample_friction
+from tract_core.sim.expert import ExpertConfig
+from tract_core.sim.friction import CONDITIONS, PHYSICS_CONDITIONS, FrictionConfig, sample_friction
+from tract_core.sim.scene import SceneConfig
 
 K = ImpedanceGains().k_pos
 
@@ -24,23 +26,45 @@ def _board(mu: float) -> dict:
     return {"condition": "test", "board_mu": mu, "patches": []}
 
 
+def _in(lo_hi: tuple[float, float], v: float) -> bool:
+    return lo_hi[0] <= v <= lo_hi[1]
+
+
 def test_sampling_is_seeded_and_json():
     a = sample_friction("perturbed", np.random.default_rng(3))
     b = sample_friction("perturbed", np.random.default_rng(3))
     c = sample_friction("perturbed", np.random.default_rng(4))
     assert a == b and a != c
     assert json.loads(json.dumps(a)) == a
-    cfg = FrictionConfig()
-    assert cfg.perturbed_mu[0] <= a["board_mu"] <= cfg.perturbed_mu[1]
-    assert cfg.n_patches[0] <= len(a["patches"]) <= cfg.n_patches[1]
-    assert all(cfg.patch_mu[0] <= p["mu"] <= cfg.patch_mu[1] for p in a["patches"])
-    assert sample_friction("nominal", np.random.default_rng(0)) == {
-        "condition": "nominal",
-        "board_mu": cfg.nominal_mu,
-        "patches": [],
-    }
     with pytest.raises(ValueError):
         sample_friction("icy", np.random.default_rng(0))
+
+
+def test_sampled_ranges():
+    """Benchmark v2: a 0.30 board with one sticky spot (nominal), a slower board with 2-4 larger spots
+    (perturbed), and the top of the perturbed ranges."""
+    cfg = FrictionConfig()
+    assert cfg.nominal_mu == 0.30 and cfg.perturbed_mu == (0.40, 0.55) and cfg.patch_mu == (0.9, 1.2)
+    assert cfg.patch_half[1] <= SceneConfig().patch_max_half
+    counts = {"nominal": set(), "perturbed": set()}
+    for seed in range(40):
+        for cond in ("nominal", "perturbed"):
+            s = sample_friction(cond, np.random.default_rng(seed))
+            assert s["condition"] == cond
+            counts[cond].add(len(s["patches"]))
+            half = cfg.nominal_patch_half if cond == "nominal" else cfg.patch_half
+            for p in s["patches"]:
+                assert _in(cfg.patch_mu, p["mu"]) and _in(half, p["half"])
+                assert all(abs(v) <= cfg.patch_region for v in p["center"])
+            if cond == "nominal":
+                assert s["board_mu"] == 0.30
+            else:
+                assert _in(cfg.perturbed_mu, s["board_mu"])
+    assert counts == {"nominal": {1}, "perturbed": {2, 3, 4}}
+    top = sample_friction("top", np.random.default_rng(0))
+    assert top["board_mu"] == 0.55 and len(top["patches"]) == 4
+    assert all(p["half"] == 0.04 and p["mu"] == 1.2 for p in top["patches"])
+    assert "top" in PHYSICS_CONDITIONS and CONDITIONS == ("nominal", "perturbed")
 
 
 def test_stuck_tool_stays_stuck(pressed_env):
@@ -67,3 +91,14 @@ def test_patch_raises_friction(pressed_env):
     on_patch, _ = _drag(pressed_env, patch, 0.02)
     plain, _ = _drag(pressed_env, _board(0.3), 0.02)
     assert plain > 0.012 and on_patch < plain - 0.005
+
+
+@pytest.mark.parametrize("mu", FrictionConfig().patch_mu)
+def test_a_push_gets_the_pad_over_a_sticky_spot(pressed_env, mu):
+    """The premise of the v2 ranges: on a sticky spot the expert's led pad stops (lead < μ F_n / K),
+    and its push (lead + push_max) gets it through."""
+    c = ExpertConfig()
+    led, fn = _drag(pressed_env, _board(mu), c.lead[0])
+    assert c.lead[0] < mu * fn / K and abs(led) < 1.5e-3
+    pushed, _ = _drag(pressed_env, _board(mu), c.lead[0] + c.push_max)
+    assert pushed > 0.01 and pushed == pytest.approx(c.lead[0] + c.push_max - mu * fn / K, abs=4e-3)

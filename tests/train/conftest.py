@@ -13,6 +13,7 @@ from synthetic_episodes import synthetic_episode, wiping_phases
 
 from tract_core.cli import main
 from tract_core.policy.losses import ARCH_STAGES, StageSpec
+from tract_core.world import BENCHMARK, SCENES
 
 TINY_POLICY = {
     "d_model": 32,
@@ -68,14 +69,15 @@ def _one_thread():
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
-    """Two synthetic 16-px demonstrations (one with a P4 -> P2 re-wipe) in a LeRobot v3.0 dataset."""
+    """Two synthetic 16-px demonstrations (one with a P4 -> P2 re-wipe, one scene each) in a LeRobot
+    v3.0 dataset."""
     from tract_core.data.lerobot import LeRobotWriter
 
     root = tmp_path_factory.mktemp("data") / "tiny"
     writer = LeRobotWriter(root)
     for seed in range(2):
         ep = synthetic_episode(wiping_phases(rework=seed == 1), image_size=16, seed=seed)
-        ep.meta["source"] = "scripted"
+        ep.meta |= {"source": "scripted", "benchmark": BENCHMARK, "scene": SCENES[seed]}
         writer.append(ep)
     return root
 

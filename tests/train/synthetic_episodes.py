@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tract_core.data.episode import Episode
+from tract_core.world import CAMERAS
 
 
 def synthetic_episode(
@@ -22,7 +23,7 @@ def synthetic_episode(
     t = i / fps
     rng = np.random.default_rng(seed)
     images = {}
-    for v, name in enumerate(("external", "wrist")):
+    for v, name in enumerate(CAMERAS):
         im = rng.integers(0, 256, (T, image_size, image_size, 3), dtype=np.uint8)
         im[:, 0, 0] = np.stack([i % 256, i // 256, np.full(T, v)], axis=1)
         images[name] = im

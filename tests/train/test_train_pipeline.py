@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from conftest import TINY_TRAIN, assert_every_term_decreases, read_metrics, run_cli, train_argv
 from safetensors.numpy import load_file
+from synthetic_episodes import synthetic_episode, wiping_phases
 
 from tract_core.manager import PhaseManagerConfig
 from tract_core.policy.checkpoint import load_checkpoint
@@ -14,6 +15,7 @@ from tract_core.train import pipeline
 from tract_core.train.calibrate import replay
 from tract_core.train.config import TrainConfig
 from tract_core.train.windows import WindowDataset
+from tract_core.world import BENCHMARK, CAMERAS, SCENES
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +48,7 @@ def test_outputs_and_fitted_parameters(runs, tiny_dataset):
         assert extra["command"] == (out / "command.txt").read_text().strip()
         assert ("manager" in extra) == (arch != "act")
         assert ("integrator" in extra) == (arch in ("flat", "tract"))
+        assert extra["world"] == {"benchmark": BENCHMARK, "scenes": list(SCENES), "cameras": list(CAMERAS)}
         if arch != "act":
             PhaseManagerConfig.from_dict(extra["manager"])
             assert extra["calibration"]["score"]["illegal"] == 0
@@ -95,7 +98,8 @@ def test_calibrated_manager_is_legal_on_the_replay(runs, tiny_dataset):
     model, _, extra = load_checkpoint(runs["tract"])
     run = json.loads((runs["tract"] / "run.json").read_text())
     cfg = TrainConfig.from_dict(run["train"])
-    data: WindowDataset = load_demonstrations(tiny_dataset, cfg.window, progress=False)
+    data, _ = load_demonstrations(tiny_dataset, cfg.window, progress=False)
+    assert isinstance(data, WindowDataset)
     evidence = pipeline.collect_evidence(model, data, chunk=50, device=torch_cpu())
     manager = PhaseManagerConfig.from_dict(extra["manager"])
     for ev in evidence:
@@ -158,6 +162,38 @@ def test_bad_input_is_one_line(tiny_dataset, tiny_configs, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("tract train: error: ") for line in err)
     assert "does not exist" in err[0] and "unknown arch" in err[1] and "not a tract training run" in err[2]
+
+
+def test_the_trained_checkpoint_loads_for_its_world(runs):
+    from tract_core.eval.checkpoints import load_policy
+
+    loaded = load_policy(runs["tract"], device="cpu")
+    assert loaded.cameras == CAMERAS and loaded.env_config().cameras == CAMERAS
+
+
+def test_a_dataset_of_another_world_is_refused_in_one_line(tiny_dataset, tiny_configs, tmp_path, capsys):
+    from tract_core.data.lerobot import LeRobotWriter
+
+    two_views = tmp_path / "two_views"
+    ep = synthetic_episode(wiping_phases(), image_size=16)
+    del ep.images["overhead"]
+    ep.meta |= {"source": "scripted", "benchmark": BENCHMARK, "scene": "fixed"}
+    LeRobotWriter(two_views).append(ep)
+    assert run_cli(train_argv(two_views, "act", tmp_path / "o1", tiny_configs)) == 2
+    old = tmp_path / "old"
+    shutil.copytree(tiny_dataset, old)
+    info = json.loads((old / "meta/info.json").read_text())
+    del info["tract"]  # a dataset recorded before the benchmark was
+    (old / "meta/info.json").write_text(json.dumps(info))
+    assert run_cli(train_argv(old, "act", tmp_path / "o2", tiny_configs)) == 2
+    policy = tmp_path / "policy.json"
+    policy.write_text(json.dumps({**json.loads(tiny_configs[0].read_text()), "cameras": ["wrist"]}))
+    assert run_cli(train_argv(tiny_dataset, "act", tmp_path / "o3", (policy, tiny_configs[1]))) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("tract train: error: ") for line in err)
+    assert "lacks camera(s) ['overhead']" in err[0]
+    assert "recorded on benchmark wipe-v1, this is" in err[1] and "cameras through --train-config" in err[2]
+    assert not any((tmp_path / o).exists() for o in ("o1", "o2", "o3"))
 
 
 def test_a_different_run_in_the_same_out_is_refused(runs, tiny_dataset, tiny_configs, capsys):

@@ -5,6 +5,7 @@ from synthetic_episodes import synthetic_episode, wiping_phases
 from tract_core.train.stats import NormStats, compute_stats
 from tract_core.train.timegrid import to_deployment_grid
 from tract_core.train.windows import WindowConfig, WindowDataset
+from tract_core.world import CAMERAS
 
 H, K = 30, 10
 
@@ -114,7 +115,7 @@ def test_advance_and_rework_targets_follow_the_lagged_accepted_phase():
 def test_batch_shapes_and_dtypes():
     ds = _dataset(wiping_phases())
     b = ds.batch(ds.anchors(5)[[0, 7, 90]], 5, np.array([0, 1, 2]))
-    assert b["images"].shape == (3, 5, 2, 3, 16, 16) and str(b["images"].dtype) == "torch.uint8"
+    assert b["images"].shape == (3, 5, len(CAMERAS), 3, 16, 16) and str(b["images"].dtype) == "torch.uint8"
     assert b["exec_hist"].shape == (3, 5, K, 7) and b["exec_mask"].shape == (3, 5, K)
     assert b["actions"].shape == (3, 5, H, 7) and b["route_labels"].shape == (3, 5, H)
     assert b["ep_lowdim"].shape == (3, 95, 20) and b["ep_len"].tolist() == [5, 12, 95]

@@ -2,7 +2,8 @@
 
 Layout (paths relative to the dataset root)::
 
-    meta/info.json                                   codebase_version "v3.0", fps, typed features
+    meta/info.json                                   codebase_version "v3.0", fps, typed features,
+                                                     "tract": {"benchmark": ...} (ours)
     meta/stats.json                                  mean/std/min/max/count per numeric feature
     meta/tasks.parquet                               task -> task_index
     meta/episodes/chunk-000/file-000.parquet         one row per episode (boundaries, stats, ours)
@@ -17,6 +18,10 @@ open (reader or writer) first rolls forward an interrupted one, so the dataset a
 every finished episode. Appending writes new files under fresh file indices;
 :meth:`LeRobotWriter.consolidate` and :meth:`LeRobotWriter.delete` rewrite the dataset into
 ``file-000`` onwards within the size limits, renumbering episodes and frames.
+
+A dataset holds episodes of one benchmark (:data:`tract_core.world.BENCHMARK` when written): each
+episode's ``Episode.meta["benchmark"]`` must match the dataset's, so the demonstrations of two
+worlds never mix. A dataset written before the benchmark was recorded reads as ``wipe-v1``.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from tract_core.data.video import VideoCodec, VideoPacker, decode_video, encode_
 from tract_core.errors import UsageError
 from tract_core.spaces import ACTION_DIM, ACTION_NAMES, STATE_DIM, STATE_NAMES
 from tract_core.task_graph import WIPING_GRAPH
+from tract_core.world import LEGACY_BENCHMARK
 
 CODEBASE_VERSION = "v3.0"
 INFO_PATH = "meta/info.json"
@@ -49,6 +55,7 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 IMAGE_PREFIX = "observation.images."
 STAT_NAMES = ("mean", "std", "min", "max")
+REQUIRED_META = ("source", "benchmark", "scene")  # Episode.meta keys every written episode has
 _MB = 1024 * 1024
 # pandas metadata that makes "task" the index of meta/tasks.parquet, as LeRobot's pandas loader expects
 _TASKS_PANDAS_META = {
@@ -242,6 +249,8 @@ def _episode_schema(features: dict) -> dict[str, pl.DataType]:
             schema[f"stats/{key}/{stat}"] = _stat_dtype(features[key]["shape"], stat)
     schema |= {
         "seed": pl.Int64,
+        "benchmark": pl.String,  # the world it was recorded in (tract_core.world.BENCHMARK)
+        "scene": pl.String,  # fixed or randomized holder pose
         "friction": pl.String,  # JSON: condition, board friction, patches
         "friction.condition": pl.String,
         "friction.board_mu": pl.Float64,
@@ -356,7 +365,12 @@ class _Meta:
         self.episodes.write_parquet(tx.stage(EPISODES_PATH))
 
 
-def _new_info(features: dict, cfg: DatasetConfig) -> dict:
+def dataset_benchmark(info: dict) -> str:
+    """The benchmark of a dataset's episodes, from its ``meta/info.json``."""
+    return info.get("tract", {}).get("benchmark", LEGACY_BENCHMARK)
+
+
+def _new_info(features: dict, cfg: DatasetConfig, benchmark: str) -> dict:
     return {
         "codebase_version": CODEBASE_VERSION,
         "robot_type": cfg.robot_type,
@@ -371,6 +385,7 @@ def _new_info(features: dict, cfg: DatasetConfig) -> dict:
         "data_path": DATA_PATH,
         "video_path": VIDEO_PATH if _video_keys(features) else None,
         "features": features,
+        "tract": {"benchmark": benchmark},
     }
 
 
@@ -401,6 +416,8 @@ def _episode_row(ep: Episode, features: dict, frames: pl.DataFrame) -> dict:
         "meta/episodes/chunk_index": 0,
         "meta/episodes/file_index": 0,
         "seed": meta.get("seed"),
+        "benchmark": meta["benchmark"],
+        "scene": meta["scene"],
         "friction": json.dumps(friction, default=_json_default),
         "friction.condition": friction.get("condition"),
         "friction.board_mu": friction.get("board_mu"),
@@ -448,17 +465,24 @@ class LeRobotWriter:
 
     def append(self, ep: Episode) -> int:
         """Add one episode (committed atomically); returns its episode_index."""
-        if "source" not in ep.meta:
-            raise ValueError("Episode.meta needs 'source' ('scripted' or 'teleop')")
+        missing = [k for k in REQUIRED_META if k not in ep.meta]
+        if missing:
+            raise ValueError(f"Episode.meta needs {missing} (source: 'scripted' or 'teleop')")
         if len(ep) == 0:
             raise ValueError("cannot write an episode with no frames")
         features = build_features({c: v.shape[1:] for c, v in ep.images.items()}, self.cfg)
         with self._transaction() as (tx, meta):
+            benchmark = ep.meta["benchmark"]
             if meta is None:
                 meta = _Meta(
-                    _new_info(features, self.cfg),
+                    _new_info(features, self.cfg, benchmark),
                     pl.DataFrame(schema=_episode_schema(features)),
                     pl.DataFrame(schema={"task_index": pl.Int64, "task": pl.String}),
+                )
+            elif dataset_benchmark(meta.info) != benchmark:
+                raise UsageError(
+                    f"episode was recorded on benchmark {benchmark}, the dataset at {self.root} holds "
+                    f"{dataset_benchmark(meta.info)} episodes; write it to a new dataset"
                 )
             elif meta.features != features:
                 differ = sorted(
@@ -598,6 +622,17 @@ class LeRobotDataset:
     @property
     def cameras(self) -> list[str]:
         return [k.removeprefix(IMAGE_PREFIX) for k in _video_keys(self.features)]
+
+    @property
+    def benchmark(self) -> str:
+        return dataset_benchmark(self.info)
+
+    @property
+    def scenes(self) -> list[str]:
+        """The scenes its episodes were recorded in (none recorded before the benchmark was)."""
+        if "scene" not in self.episodes.columns:
+            return []
+        return sorted(set(self.episodes["scene"].drop_nulls()))
 
     @property
     def num_frames(self) -> int:

@@ -221,8 +221,11 @@ def run_audit(
     """Audit the first ``episodes`` episodes (all by default); the result is what audit.json holds."""
     if not Path(data).is_dir():
         raise UsageError(f"dataset {data} does not exist")
-    n = len(LeRobotDataset(data))
-    n = n if episodes is None else min(n, episodes)
+    ds = LeRobotDataset(data)
+    missing = sorted(set(load_policy(checkpoint, "cpu").cameras) - set(ds.cameras))
+    if missing:
+        raise UsageError(f"dataset {data} has no camera {', '.join(missing)} that {checkpoint} needs")
+    n = len(ds) if episodes is None else min(len(ds), episodes)
     if n == 0:
         raise UsageError(f"dataset {data} holds no episodes")
     indices = range(n)

@@ -28,6 +28,7 @@ from tract_core.policy.checkpoint import save_checkpoint
 from tract_core.policy.config import ARCHS, PolicyConfig
 from tract_core.policy.model import build_model
 from tract_core.runtime import VARIANTS
+from tract_core.world import declaration
 
 WORKERS = 2
 TARGET_MINUTES = 30.0
@@ -46,11 +47,13 @@ UNTRAINED_NORM = {
 def untrained_checkpoints(
     root: Path, archs: tuple[str, ...] = ARCHS, image_size: int = 64, seed: int = 0
 ) -> Path:
-    """``root/<arch>/`` checkpoints of new models (fixed seed), laid out as `tract train` does."""
+    """``root/<arch>/`` checkpoints of new models (fixed seed), laid out as `tract train` does; they
+    declare this world, with no scene seen."""
     for arch in archs:
         torch.manual_seed(seed)
         cfg = PolicyConfig(arch=arch, image_size=image_size, norm=UNTRAINED_NORM)
-        save_checkpoint(Path(root) / arch, build_model(cfg), cfg, extra={"untrained": True})
+        extra = {"untrained": True, "world": declaration((), cfg.cameras)}
+        save_checkpoint(Path(root) / arch, build_model(cfg), cfg, extra=extra)
     return Path(root)
 
 

@@ -1,7 +1,8 @@
 """`tract eval`: closed-loop trials of the paper's variants -> trials.parquet, table.md, wiping.png, .rrd.
 
     tract eval --variants A0,A1,TP,TU,TR,TF --trials N --seed S --friction nominal|perturbed|both
-               --out DIR [--workers W] [--checkpoints DIR] [--time-limit SECONDS] [--no-record]
+               [--scene fixed|randomized] --out DIR [--workers W] [--checkpoints DIR]
+               [--time-limit SECONDS] [--no-record]
     tract eval --from-reviews DIR [--reviews recordings/reviews.sqlite]
 
 Trial i of every variant and condition uses seed S + i. docs/evaluation.md has the protocol.
@@ -21,8 +22,16 @@ from pathlib import Path
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import default_checkpoint_root
 from tract_core.eval.outputs import TRIALS, write_outputs
-from tract_core.eval.protocol import EvalConfig, parse_friction, parse_variants, trial_specs
+from tract_core.eval.protocol import (
+    TEST_SEED,
+    VALIDATION_SEED,
+    EvalConfig,
+    parse_friction,
+    parse_variants,
+    trial_specs,
+)
 from tract_core.eval.runner import check_checkpoints, run_trials
+from tract_core.world import parse_scene
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,8 +39,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--trials", type=int, default=10, help="trials per variant and condition (default 10)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="trial i uses episode seed SEED + i (default 0)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=VALIDATION_SEED,
+        help=f"trial i uses episode seed SEED + i (default {VALIDATION_SEED}, the validation range; "
+        f"reported tables use {TEST_SEED}, the test range)",
+    )
     parser.add_argument("--friction", default="nominal", help="nominal, perturbed or both (default nominal)")
+    parser.add_argument("--scene", default="fixed", help="fixed or randomized holder pose (default fixed)")
     parser.add_argument("--out", type=Path, help="output directory (new or empty)")
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     parser.add_argument(
@@ -68,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         raise UsageError("--out is required (or --from-reviews DIR)")
     variants = parse_variants(args.variants)
-    specs = trial_specs(variants, parse_friction(args.friction), args.trials, args.seed)
+    specs = trial_specs(
+        variants, parse_friction(args.friction), args.trials, args.seed, parse_scene(args.scene)
+    )
     if args.time_limit <= 0:
         raise UsageError(f"--time-limit must be positive, got {args.time_limit}")
     root = args.checkpoints or default_checkpoint_root()

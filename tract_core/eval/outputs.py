@@ -33,6 +33,7 @@ TRIAL_SCHEMA: dict[str, pl.DataType] = {
     "trial_id": pl.String,
     "variant": pl.String,
     "friction": pl.String,
+    "scene": pl.String,  # fixed or randomized holder pose
     "seed": pl.Int64,
     "success": pl.Boolean,
     "wipe_completion": pl.Float64,  # % from the start/end board images; null if undefined

@@ -2,7 +2,8 @@
 
 Trial i of a condition uses episode seed S + i for every variant, so all variants meet the same
 tool and holder placement, marker pattern and friction draw (``WipeEnv.reset`` draws all of them
-from the seed), the same time limit and the same stall criterion.
+from the seed) in the same scene (fixed or randomized holder pose), the same time limit and the
+same stall criterion.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from tract_core.eval.sequence import SuccessConfig
 from tract_core.eval.stall import StallConfig
 from tract_core.runtime import VARIANTS
 from tract_core.sim.friction import CONDITIONS
+
+VALIDATION_SEED = 1000  # seeds 1000-1999: closed-loop checks while developing (the eval default)
+TEST_SEED = 2000  # seeds 2000-2999: the reported tables, looked at by no choice
 
 
 @dataclass(frozen=True)
@@ -31,10 +35,12 @@ class TrialSpec:
     variant: str
     friction: str
     seed: int
+    scene: str = "fixed"  # the scene it runs in, whichever the checkpoint was trained on
 
     @property
     def trial_id(self) -> str:
-        return f"{self.variant}_{self.friction}_{self.seed:04d}"
+        scene = "" if self.scene == "fixed" else f"_{self.scene}"
+        return f"{self.variant}_{self.friction}{scene}_{self.seed:04d}"
 
 
 def parse_variants(text: str) -> list[str]:
@@ -57,10 +63,13 @@ def parse_friction(text: str) -> list[str]:
     return [text]
 
 
-def trial_specs(variants: list[str], frictions: list[str], trials: int, seed: int) -> list[TrialSpec]:
-    """Every (condition, seed, variant) once, seeds S..S+trials-1, variants interleaved seed by seed."""
+def trial_specs(
+    variants: list[str], frictions: list[str], trials: int, seed: int, scene: str = "fixed"
+) -> list[TrialSpec]:
+    """Every (condition, seed, variant) once in ``scene``, seeds S..S+trials-1, variants interleaved
+    seed by seed."""
     if trials < 1:
         raise UsageError(f"--trials must be at least 1, got {trials}")
     if seed < 0:
         raise UsageError(f"--seed must be non-negative, got {seed}")
-    return [TrialSpec(v, f, seed + i) for f in frictions for i in range(trials) for v in variants]
+    return [TrialSpec(v, f, seed + i, scene) for f in frictions for i in range(trials) for v in variants]

@@ -42,11 +42,14 @@ def trial_key(eval_dir: str | Path, trial_id: str) -> str:
 
 
 def load_trials(eval_dir: str | Path) -> pl.DataFrame:
-    """``trials.parquet`` of one `tract eval` output directory."""
+    """``trials.parquet`` of one `tract eval` output directory (one from before scenes: scene null)."""
     path = Path(eval_dir) / TRIALS
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: not a `tract eval` output directory")
-    return pl.read_parquet(path)
+    trials = pl.read_parquet(path)
+    if "scene" not in trials.columns:
+        trials = trials.with_columns(scene=pl.lit(None, pl.String))
+    return trials
 
 
 def cohen_kappa(a: Sequence[Hashable], b: Sequence[Hashable]) -> float:

@@ -1,9 +1,10 @@
 """Run many trials, in this process or in spawned worker processes, with a progress bar.
 
-Each worker owns one :class:`TrialWorker`: its own environment (MuJoCo and its GL context cannot
-cross processes) and each checkpoint loaded once, on first use, then reused for every trial of
-every variant that runs it (T_P, T_R and T_F share one). Torch runs one intra-op thread per
-worker, so W workers use W cores. Rows come back in the order of the specs, whatever finishes first.
+Each worker owns one :class:`TrialWorker`: its own environments, one per policy camera size and
+set of views (MuJoCo and its GL context cannot cross processes), and each checkpoint loaded once,
+on first use, then reused for every trial of every variant that runs it (T_P, T_R and T_F share
+one). Torch runs one intra-op thread per worker, so W workers use W cores. Rows come back in the
+order of the specs, whatever finishes first.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class TrialWorker:
             loader,
         )
         self._policies: dict[str, LoadedPolicy] = {}
-        self._envs: dict[int, WipeEnv] = {}
+        self._envs: dict[tuple[int, tuple[str, ...]], WipeEnv] = {}
 
     def policy(self, variant: str) -> LoadedPolicy:
         arch = ARCH_FOR_VARIANT[variant]
@@ -46,17 +47,18 @@ class TrialWorker:
             self._policies[arch] = self.loader(checkpoint_dir(self.root, variant))
         return self._policies[arch]
 
-    def env(self, image_size: int) -> WipeEnv:
-        """One environment per policy camera size, with the protocol's time limit as its truncation."""
-        if image_size not in self._envs:
-            base = EnvConfig()
-            limit = round(self.config.time_limit_s * base.tick_hz)
-            self._envs[image_size] = WipeEnv(EnvConfig(image_size=image_size, time_limit=limit))
-        return self._envs[image_size]
+    def env(self, loaded: LoadedPolicy) -> WipeEnv:
+        """One environment per policy camera size and views, with the protocol's time limit as its
+        truncation."""
+        key = (loaded.image_size, loaded.cameras)
+        if key not in self._envs:
+            limit = round(self.config.time_limit_s * EnvConfig().tick_hz)
+            self._envs[key] = WipeEnv(loaded.env_config(time_limit=limit))
+        return self._envs[key]
 
     def run(self, spec: TrialSpec) -> dict:
         loaded = self.policy(spec.variant)
-        loop = loaded.loop(self.env(loaded.image_size), spec.variant)
+        loop = loaded.loop(self.env(loaded), spec.variant)
         return run_trial(loop, spec, self.config, self.out_dir, checkpoint=str(loaded.path))
 
     def close(self) -> None:

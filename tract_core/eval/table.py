@@ -57,13 +57,11 @@ def _rate(values: list[bool | None]) -> tuple[int, int, float, float]:
 
 
 def summarise(trials: pl.DataFrame) -> pl.DataFrame:
-    """One row per (friction, variant), in order of first appearance, with counts and intervals."""
+    """One row per (scene, friction, variant), in order of first appearance, with counts and intervals."""
     rows = []
-    keys = trials.select("friction", "variant").unique(maintain_order=True).iter_rows()
-    for friction, variant in keys:
-        g = trials.filter((pl.col("friction") == friction) & (pl.col("variant") == variant))
+    for (scene, friction, variant), g in trials.group_by("scene", "friction", "variant", maintain_order=True):
         wipe = g["wipe_completion"].drop_nulls()
-        row: dict = {"friction": friction, "variant": variant, "n": len(g)}
+        row: dict = {"scene": scene, "friction": friction, "variant": variant, "n": len(g)}
         for name in ("success", "ambiguity", "stall"):
             k, n, lo, hi = _rate(g[name].to_list())
             row |= {f"{name}_k": k, f"{name}_n": n, f"{name}_lo": lo, f"{name}_hi": hi}
@@ -93,11 +91,12 @@ def _wipe_cell(row: dict) -> str:
 
 
 def format_table(summary: pl.DataFrame, title: str = "Table I (simulation)") -> str:
-    """Markdown: one Table I per friction condition; rates as k/N (95 % Wilson interval)."""
+    """Markdown: one Table I per scene and friction condition; rates as k/N (95 % Wilson interval)."""
     parts = [f"# {title}", ""]
-    for (friction,), block in summary.group_by("friction", maintain_order=True):
-        n = sorted(set(block["n"]))
-        parts += [f"## Friction: {friction} ({'/'.join(map(str, n))} trials per variant)", "", HEADER]
+    for (scene, friction), block in summary.group_by("scene", "friction", maintain_order=True):
+        n = "/".join(map(str, sorted(set(block["n"]))))
+        where = f"Friction: {friction}, scene: {scene or 'not recorded'}"
+        parts += [f"## {where} ({n} trials per variant)", "", HEADER]
         for row in block.iter_rows(named=True):
             cells = (
                 METHODS.get(row["variant"], row["variant"]),

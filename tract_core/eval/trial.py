@@ -39,8 +39,8 @@ def run_trial(
         raise ValueError(f"loop runs {loop.variant.name}, trial asks for {spec.variant}")
     wall0 = time.perf_counter()
     env = loop.env
-    loop.reset(seed=spec.seed, friction=spec.friction)
-    friction = dict(loop.info["friction"])
+    loop.reset(seed=spec.seed, friction=spec.friction, scene=spec.scene)
+    friction, scene = dict(loop.info["friction"]), loop.info["scene"]  # as the env drew them
     start_board = env.render_board()
     rrd = Path(RECORDINGS) / f"{spec.trial_id}.rrd"
     recorder = None
@@ -96,6 +96,7 @@ def run_trial(
         "trial_id": spec.trial_id,
         "variant": spec.variant,
         "friction": spec.friction,
+        "scene": scene,
         "seed": spec.seed,
         "success": verdict.success,
         "wipe_completion": wipe,

@@ -119,10 +119,10 @@ def _control_tick(ticks: int, seed: int) -> dict:
     real. The replay makes the same decisions, so its commands must equal the first pass's.
     """
     from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
-    from tract_core.sim.env import EnvConfig, WipeEnv
+    from tract_core.sim.env import WipeEnv
 
     loaded = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
-    env = WipeEnv(EnvConfig(image_size=loaded.image_size, time_limit=ticks + 1))
+    env = WipeEnv(loaded.env_config(time_limit=ticks + 1))
     loop = loaded.loop(env, "TF")
     env_step, stepped, frames = env.step, [], []
 

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, fields
 
 from tract_core.ensemble import ACT_COEFF
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
+from tract_core.world import CAMERAS
 
 ARCHS: tuple[str, ...] = ("act", "act_phase", "flat", "tract")
 """A0 ACT, A1 ACT + current phase, T_U flat phase-conditioned chunk, routed TRACT (T_P/T_R/T_F)."""
@@ -19,7 +20,7 @@ class PolicyConfig:
     horizon: int = 30  # H queries on the 30 Hz grid
     exec_len: int = 10  # K strictly past executed commands in h_exec
     image_size: int = 64
-    cameras: tuple[str, ...] = ("external", "wrist")
+    cameras: tuple[str, ...] = CAMERAS  # every policy view of the world (tract_core.world)
     graph: TaskGraph = WIPING_GRAPH
     # shared trunk
     d_model: int = 128

@@ -19,6 +19,7 @@ from tract_core.policy.norm import fit_safety_box
 from tract_core.spaces import ACTION_DIM, STATE_DIM
 from tract_core.train.stats import compute_stats
 from tract_core.train.windows import WindowConfig, WindowDataset
+from tract_core.world import CAMERAS
 
 _ORDER = (0, 1, 2, 3, 4, 5)
 _REWORK_ORDER = (0, 1, 2, 3, 4, 2, 3, 4, 5)
@@ -38,7 +39,7 @@ _COLOURS = np.array(
 
 
 def synthetic_episode(
-    seed: int, length: int = 120, image_size: int = 64, cameras: tuple[str, ...] = ("external", "wrist")
+    seed: int, length: int = 120, image_size: int = 64, cameras: tuple[str, ...] = CAMERAS
 ) -> Episode:
     rng = np.random.default_rng(seed)
     order = _REWORK_ORDER if seed % 2 else _ORDER

@@ -8,7 +8,6 @@ backend is selected in :mod:`tract_core.sim` before mujoco is imported.
 
 from __future__ import annotations
 
-import contextlib
 import os
 
 import mujoco
@@ -79,5 +78,7 @@ class CameraRig:
             self._gl = None
 
     def __del__(self) -> None:
-        with contextlib.suppress(Exception):  # interpreter shutdown: GL may already be gone
+        try:  # noqa: SIM105 (at interpreter shutdown even the contextlib module may be gone)
             self.close()
+        except Exception:
+            pass

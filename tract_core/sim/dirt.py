@@ -84,10 +84,14 @@ class DirtLayer:
                 1,
                 -1,
             )
-        self.mask[:] = canvas.astype(bool)
+        self.initial = max(int(canvas.sum()), 1)
+        self.keep(canvas.astype(bool))
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Make ``mask`` the dirt (``initial`` unchanged): erasing residual dirt for visibility tests."""
+        self.mask[:] = mask
         self.texture[:] = CLEAN_RGB
         self.texture[self.mask] = INK_RGB
-        self.initial = max(int(self.mask.sum()), 1)
         self.version += 1
 
     @property

@@ -25,6 +25,7 @@ from tract_core.sim.friction import FrictionConfig, apply_friction, sample_frict
 from tract_core.sim.oracle import OracleConfig, PhaseOracle, SimFacts
 from tract_core.sim.scene import (
     BOARD_GEOMGROUP,
+    HOLDER_FLOOR,
     HOME_Q,
     POLICY_GEOMGROUP,
     SceneConfig,
@@ -33,8 +34,10 @@ from tract_core.sim.scene import (
 )
 from tract_core.spaces import ACTION_DIM, STATE_DIM, matrix_from_rotvec, rotvec_from_matrix
 from tract_core.task_graph import Phase
+from tract_core.world import BENCHMARK, CAMERAS, SCENES
 
-CAMERAS = ("external", "wrist")
+__all__ = ["BENCHMARK", "CAMERAS", "SCENES", "EnvConfig", "WipeEnv"]
+
 _BAD = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL)
 _log = logging.getLogger(__name__)
 if mujoco.get_mju_user_warning() is None:  # log instead of writing MUJOCO_LOG.TXT into the cwd
@@ -48,12 +51,13 @@ class EnvConfig:
     tick_hz: float = 30.0
     camera_hz: float = 60.0
     render: bool = True  # False: no policy images (physics-only benchmarking, headless labelling)
+    cameras: tuple[str, ...] = CAMERAS  # the policy views rendered into obs["pixels"]
     time_limit: int = 1800  # ticks (60 s) before truncation
     workspace_lo: tuple[float, float, float] = (0.20, -0.50, 0.03)  # attractor box [m]
     workspace_hi: tuple[float, float, float] = (0.80, 0.50, 0.55)
     max_step_pos: float = 0.02  # [m per tick]  (0.6 m/s)
     max_step_rot: float = 0.10  # [rad per tick] (3 rad/s)
-    holder_jitter: tuple[float, float, float] = (0.02, 0.02, 0.25)  # x, y [m], yaw [rad], uniform +-
+    holder_jitter: tuple[float, float, float] = (0.02, 0.02, 0.25)  # x, y [m], yaw [rad], ±; randomized scene
     tool_jitter: tuple[float, float, float] = (0.003, 0.003, 0.05)
     arm_jitter: float = 0.03  # [rad] on the home posture
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -74,14 +78,19 @@ class WipeEnv(gym.Env):
         self.controller = ImpedanceController(self.model, self.ids, c.gains)
         self.dirt = DirtLayer(self.model, self.ids, c.scene, c.dirt)
         self.oracle = PhaseOracle(c.oracle)
-        self._cams = {n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in CAMERAS}
+        unknown = sorted(set(c.cameras) - set(CAMERAS))
+        if unknown or not c.cameras:
+            raise ValueError(f"cameras must be a non-empty subset of {CAMERAS}, got {c.cameras}")
+        self._cams = {n: self.camera_id(n) for n in c.cameras}
         self._board_cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "board")
         self._rig: CameraRig | None = None
         self._uploaded = -1  # dirt version currently on the GPU
         s = c.image_size
         self.observation_space = gym.spaces.Dict(
             {
-                "pixels": gym.spaces.Dict({n: gym.spaces.Box(0, 255, (s, s, 3), np.uint8) for n in CAMERAS}),
+                "pixels": gym.spaces.Dict(
+                    {n: gym.spaces.Box(0, 255, (s, s, 3), np.uint8) for n in c.cameras}
+                ),
                 "agent_pos": gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32),
             }
         )
@@ -99,6 +108,7 @@ class WipeEnv(gym.Env):
         self._ext_force = np.zeros(3)
         self.tick = 0
         self.friction: dict = {}
+        self.scene_condition = "fixed"
         self._att_pos = np.zeros(3)
         self._att_R = np.eye(3)
         self._rest_z = 0.0
@@ -106,22 +116,32 @@ class WipeEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Options: ``friction`` (nominal | perturbed) and ``scene`` (fixed | randomized holder pose).
+
+        Friction, placement, arm posture and dirt each draw from their own stream of the seed, so the
+        same seed gives the same scene, posture and marker under either friction condition.
+        """
         super().reset(seed=seed)
         c, m, d, ids = self.config, self.model, self.data, self.ids
-        rng = self.np_random
-        condition = (options or {}).get("friction", "nominal")
+        options = options or {}
+        condition = options.get("friction", "nominal")
+        scene = options.get("scene", "fixed")
+        if scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
+        self.scene_condition = scene
+        friction_rng, place_rng, arm_rng, dirt_rng = self.np_random.spawn(4)
         mujoco.mj_resetData(m, d)
-        self.friction = sample_friction(condition, rng, c.friction)
+        self.friction = sample_friction(condition, friction_rng, c.friction)
         apply_friction(m, ids, c.scene, self.friction)
-        self._place_tool(rng)
-        d.qpos[ids.arm_qpos] = HOME_Q + rng.uniform(-c.arm_jitter, c.arm_jitter, 7)
+        self._place_tool(place_rng, randomized=scene == "randomized")
+        d.qpos[ids.arm_qpos] = HOME_Q + arm_rng.uniform(-c.arm_jitter, c.arm_jitter, 7)
         d.qpos[ids.finger_qpos] = 0.04
         d.eq_active[ids.weld] = 0
         mujoco.mj_forward(m, d)
         self._att_pos[:] = d.site_xpos[ids.tcp_site]
         self._att_R[:] = d.site_xmat[ids.tcp_site].reshape(3, 3)
         self.controller.set_target(self._att_pos, _quat(self._att_R), 0.0)
-        self.dirt.reset(rng)
+        self.dirt.reset(dirt_rng)
         self.oracle.reset()
         self.tick = 0
         self._frames = {}
@@ -190,6 +210,17 @@ class WipeEnv(gym.Env):
     def render(self) -> np.ndarray:
         return self.render_board()
 
+    def camera_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if i < 0:
+            raise KeyError(f"no camera {name!r}")
+        return i
+
+    def render_camera(self, name: str, size: int | None = None) -> np.ndarray:
+        """One policy-style view (low-poly robot) of any model camera, outside the tick's frames."""
+        s = size or self.config.image_size
+        return self._rig_ready().render(self.data, self.camera_id(name), (s, s), POLICY_GEOMGROUP)
+
     def close(self) -> None:
         if self._rig is not None:
             self._rig.close()
@@ -201,9 +232,10 @@ class WipeEnv(gym.Env):
         return self.dirt.version
 
     # ------------------------------------------------------------------ internals
-    def _place_tool(self, rng: np.random.Generator) -> None:
+    def _place_tool(self, rng: np.random.Generator, randomized: bool) -> None:
+        """The paper's fixed scene keeps the holder where it is; ``randomized`` moves and turns it."""
         c, m, d, ids = self.config, self.model, self.data, self.ids
-        hx, hy, hyaw = c.holder_jitter
+        hx, hy, hyaw = c.holder_jitter if randomized else (0.0, 0.0, 0.0)
         base = np.array([*c.scene.holder_center, 0.0])
         holder = base + rng.uniform(-1, 1, 3) * (hx, hy, 0.0)
         yaw = rng.uniform(-hyaw, hyaw)
@@ -213,7 +245,7 @@ class WipeEnv(gym.Env):
         off = rng.uniform(-1, 1, 2) * (tx, ty)
         cy, sy = np.cos(yaw), np.sin(yaw)
         tool_xy = holder[:2] + np.array([[cy, -sy], [sy, cy]]) @ off
-        self._rest_z = 0.004 + c.scene.pad_half[2]
+        self._rest_z = HOLDER_FLOOR + c.scene.pad_half[2]
         q = ids.tool_qpos
         d.qpos[q : q + 3] = (*tool_xy, self._rest_z)
         d.qpos[q + 3 : q + 7] = _yaw_quat(yaw + rng.uniform(-tyaw, tyaw))
@@ -304,6 +336,7 @@ class WipeEnv(gym.Env):
             pad_height=float(corners[:, 2].min() - sc.board_thickness),
             pad_vz=float(d.qvel[ids.tool_dof + 2]),
             over_board=bool(np.all(np.abs(pad_xy) < sc.board_half + 0.02)),
+            to_holder=float(np.linalg.norm(d.geom_xpos[g, :2] - self._rest_pose[:2])),
         )
 
     def _rig_ready(self) -> CameraRig:
@@ -344,6 +377,7 @@ class WipeEnv(gym.Env):
             "grasped": facts.grasped,
             "clamps": clamps,
             "friction": self.friction,
+            "scene": self.scene_condition,
             "attractor_pose": np.r_[self._att_pos, _quat(self._att_R)],
             "ee_pose": ee,
             "diverged": diverged,

@@ -5,9 +5,11 @@ varies what a human demonstrator would: approach speeds, the stroke plan (column
 overshoot), wiping speed, pressing depth and pauses. Wiping is compliant: the attractor sits
 ``press_depth`` below the board top, so the pad presses with F_n ≈ K·depth (10-15 N at
 K = 1000 N/m, plus the tool's weight).
-After each wipe it lifts off and inspects; if more than ``rework_threshold`` of the dirt remains
-it re-wipes the remaining dirt's bounding box (the registered P4 -> P2 edge), at most
-``max_rework`` times, then returns the tool.
+After each wipe it lifts off, steps back so that the overhead camera sees the whole board, and
+inspects: if that view shows more than ``rework_ink_cm2`` of marker it re-wipes the box of the
+inked pixels (the registered P4 -> P2 edge), at most ``max_rework`` times, then returns the tool.
+The decision reads only the overhead policy view (:mod:`tract_core.sim.inspection`), never the
+dirt mask, so a policy that sees the same pixels can learn it.
 
 Motions are minimum-jerk interpolations s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ between attractor poses, with
 orientation interpolated on SO(3) as R₀ Exp(s Log(R₀ᵀ R₁)).
@@ -22,7 +24,8 @@ import numpy as np
 from mink.lie import SO3
 
 from tract_core.data.episode import Episode
-from tract_core.sim.env import EnvConfig, WipeEnv
+from tract_core.sim.env import BENCHMARK, EnvConfig, WipeEnv
+from tract_core.sim.inspection import InkReading, read_ink
 from tract_core.spaces import R_REF, rotvec_from_matrix
 from tract_core.task_graph import WIPING_GRAPH, Phase
 from tract_core.wipe_metric import wipe_completion
@@ -34,9 +37,29 @@ Step = tuple[np.ndarray, Phase]
 
 @dataclass(frozen=True)
 class ExpertConfig:
+    """Demonstrator parameters; each range is drawn per episode (uniform).
+
+    Strokes are driven like a person teleoperating a compliant arm: the attractor is held a bounded
+    ``lead`` ahead of the pad along the stroke (not moved open loop along a timed path), so the pad
+    slides at v ≈ (K·lead − μ F_n) / D. At K = 1000 N/m, D = 100 N s/m, μ = 0.3 and F_n ≈ 15-20 N a
+    lead of 1.2-1.5 cm gives 12-15 N of spring against 4.5-6 N of friction: 6-10 cm/s, an ordinary
+    wiping speed. When the pad stops (speed along the stroke below ``stuck_speed`` for
+    ``stuck_ticks``) while the target is still ahead, the lead grows by ``push_rate`` up to
+    ``push_max`` more, and relaxes with ``push_relax`` once the pad moves again: pushing harder when
+    the pad sticks.
+    """
+
     speed: tuple[float, float] = (0.18, 0.28)  # free-space [m/s]
     approach_speed: tuple[float, float] = (0.05, 0.08)  # final grasp / contact descent [m/s]
-    wipe_speed: tuple[float, float] = (0.08, 0.14)  # [m/s]
+    lead: tuple[float, float] = (0.012, 0.015)  # attractor ahead of the pad in a stroke [m]
+    lead_ramp: float = 0.15  # [s] from no lead to the full lead at a stroke's start
+    stuck_speed: float = 0.03  # [m/s] pad speed along the stroke below which it counts as stuck
+    stuck_ticks: int = 3
+    push_rate: float = 0.06  # [m/s] growth of the extra lead while stopped
+    push_max: float = 0.02  # [m] extra lead at most
+    push_relax: float = 0.3  # [s] time constant of the extra lead's decay once moving
+    stroke_tol: float = 0.008  # [m] pad within this of a waypoint ends the stroke
+    stroke_timeout: float = 6.0  # [s] per stroke
     turn_rate: float = 1.2  # [rad/s]
     press_depth: tuple[float, float] = (0.010, 0.015)  # attractor below the board top [m]
     n_columns: tuple[int, int] = (2, 3)  # inclusive; two columns of a 10 cm pad barely cover 20 cm
@@ -44,14 +67,18 @@ class ExpertConfig:
     overshoot: tuple[float, float] = (0.0, 0.015)  # stroke ends past the dirt region [m]
     yaw_noise: float = 0.08  # pad yaw on the board [rad]
     hover: float = 0.06  # pad height above the board before the contact descent [m]
-    inspect_height: tuple[float, float] = (0.07, 0.10)  # [m]
+    liftoff: float = 0.05  # [m] straight up off the board before stepping back to inspect
+    inspect_back: float = 0.10  # pad centre this far in front of the board's near (-x) edge [m]
+    inspect_height: tuple[float, float] = (0.15, 0.20)  # pad above the board top when inspecting [m]
+    inspect_side: float = 0.03  # ± y jitter of the inspection pose [m]
     inspect_pause: tuple[float, float] = (0.3, 0.6)  # [s]
     lift: float = 0.12  # tool lift out of the holder [m]
     pregrasp: float = 0.10  # [m]
     contact_force: float = 3.0  # [N] contact established
-    rework_threshold: float = 0.03  # dirt fraction that triggers a re-wipe
+    rework_ink_cm2: float = 1.0  # visible ink in the overhead view that triggers a re-wipe [cm²]
     max_rework: int = 2
     grasp_timeout: float = 1.5  # [s]
+    release_offset: float = 0.0  # [m] release this far off the slot, in a random direction (holder check)
 
 
 class ScriptedExpert:
@@ -63,6 +90,8 @@ class ScriptedExpert:
         self.config = config or ExpertConfig()
         self.dt = 1.0 / env.config.tick_hz
         self.info: dict = {}
+        self.inspections: list[InkReading] = []  # what each inspection saw
+        self.pushes: list[float] = []  # extra lead of every stroke tick [m]
         self.rework_count = 0
         self.grasp_ok = False
         self.finished = False
@@ -107,20 +136,23 @@ class ScriptedExpert:
         yield from self._move((grasp + _UP * c.lift, R_grasp), u(*c.speed), Phase.P1)
         pad_in_tcp = self._pad_in_tcp()
         # P2/P3/P4, with re-wipes over what remains
-        region = self._dirt_box(all_dirt=True)
+        h = env.config.dirt.region_half
+        bx, by = env.config.scene.board_center
+        region = np.array([bx - h, by - h, bx + h, by + h])
         while True:
             yield from self._wipe(region, pad_in_tcp)
-            if self.info["dirt_remaining"] <= c.rework_threshold or self.rework_count >= c.max_rework:
+            seen = read_ink(env.render_camera("overhead"), env.config.scene)
+            self.inspections.append(seen)
+            if seen.area_cm2 < c.rework_ink_cm2 or seen.box is None or self.rework_count >= c.max_rework:
                 break
-            region = self._dirt_box(all_dirt=False)
-            if region is None:
-                break
+            region = seen.box + np.array([-0.005, -0.005, 0.005, 0.005])
             self.rework_count += 1
         # P5: return the tool, release, retract
         rest, holder_yaw = env.holder_pose
         pad_yaw = _yaw_of(env.pad_frame()[1])
         holder_yaw += np.pi * np.round((pad_yaw - holder_yaw) / np.pi)  # the pad is symmetric under π
-        place = self._tcp_for_pad(rest + _UP * 0.002, _rz(holder_yaw), pad_in_tcp)
+        miss = _rz(u(0, 2 * np.pi))[:, 0] * c.release_offset
+        place = self._tcp_for_pad(rest + miss + _UP * 0.002, _rz(holder_yaw), pad_in_tcp)
         above = (place[0] + _UP * c.lift, place[1])
         yield from self._move(above, u(*c.speed), Phase.P5)
         yield from self._move(place, u(*c.approach_speed), Phase.P5)
@@ -131,8 +163,9 @@ class ScriptedExpert:
         yield from self._hold(0.3, Phase.P5)
 
     def _wipe(self, region: np.ndarray, pad_in_tcp: Pose) -> Generator[Step, None, None]:
-        """P2 (transport, contact), P3 (raster strokes in contact), P4 (lift off, inspect)."""
-        c, top = self.config, self.env.config.scene.board_thickness
+        """P2 (transport, contact), P3 (led strokes in contact), P4 (lift off, step back, inspect)."""
+        c, sc = self.config, self.env.config.scene
+        top = sc.board_thickness
         u = self.rng.uniform
         strokes = self._plan(region)
         R_pad = _rz(self.rng.normal(0.0, c.yaw_noise))
@@ -146,14 +179,46 @@ class ScriptedExpert:
             touch, u(*c.approach_speed), Phase.P2, until=lambda: self.info["contact_force"] >= c.contact_force
         )
         yield from self._move(touch, 0.05, Phase.P3)
-        speed = u(*c.wipe_speed)
+        lead = u(*c.lead)
         for xy in strokes[1:]:
-            yield from self._move(
-                self._tcp_for_pad(np.r_[xy, top - depth], R_pad, pad_in_tcp), speed, Phase.P3
-            )
-        up = self._pose[0] + _UP * (depth + u(*c.inspect_height))
+            yield from self._stroke(xy, top - depth, lead, R_pad, pad_in_tcp)
+        up = self._pose[0] + _UP * (depth + c.liftoff)
         yield from self._move((up, self._pose[1]), u(*c.speed) * 0.6, Phase.P4)
+        bx, by = sc.board_center
+        look = np.r_[
+            bx - sc.board_half - c.inspect_back,
+            by + u(-c.inspect_side, c.inspect_side),
+            top + u(*c.inspect_height),
+        ]
+        yield from self._move(self._tcp_for_pad(look, R_pad, pad_in_tcp), u(*c.speed), Phase.P4)
         yield from self._hold(u(*c.inspect_pause), Phase.P4)
+
+    def _stroke(
+        self, goal: np.ndarray, z: float, lead: float, R_pad: np.ndarray, pad_in_tcp: Pose
+    ) -> Generator[Step, None, None]:
+        """Drive the pressed pad to ``goal`` with the attractor ``lead`` (+ push) ahead of it (P3)."""
+        c = self.config
+        push, stuck, prev = 0.0, 0, None
+        relax = np.exp(-self.dt / c.push_relax)
+        for k in range(round(c.stroke_timeout / self.dt)):
+            pad = self.env.pad_frame()[0][:2]
+            to_go = goal - pad
+            dist = float(np.linalg.norm(to_go))
+            if dist < c.stroke_tol:
+                return
+            ahead = to_go / dist
+            speed = 0.0 if prev is None else float((pad - prev) @ ahead) / self.dt
+            prev = pad
+            ramp = min(1.0, (k + 1) * self.dt / c.lead_ramp)
+            stuck = stuck + 1 if speed < c.stuck_speed and ramp == 1.0 else 0
+            if stuck >= c.stuck_ticks:
+                push = min(push + c.push_rate * self.dt, c.push_max)
+            elif stuck == 0:
+                push *= relax
+            self.pushes.append(push)
+            reach = lead * ramp + push
+            self._pose = self._tcp_for_pad(np.r_[pad + reach * ahead, z], R_pad, pad_in_tcp)
+            yield self._action(), Phase.P3
 
     def _plan(self, region: np.ndarray) -> list[np.ndarray]:
         """Boustrophedon pad-centre waypoints covering region = [x_lo, y_lo, x_hi, y_hi] (world)."""
@@ -181,21 +246,6 @@ class ScriptedExpert:
             y0, y1 = ends if i % 2 == 0 else ends[::-1]
             pts += [np.array([x, y0]), np.array([x, y1])]
         return pts
-
-    def _dirt_box(self, all_dirt: bool) -> np.ndarray | None:
-        """[x_lo, y_lo, x_hi, y_hi] of the dirt (all of the seeded region, or what remains, +5 mm)."""
-        env = self.env
-        if all_dirt:
-            h = env.config.dirt.region_half
-            bx, by = env.config.scene.board_center
-            return np.array([bx - h, by - h, bx + h, by + h])
-        rows, cols = np.nonzero(env.dirt.mask)
-        if len(rows) == 0:
-            return None
-        xs, ys = env.dirt.texel_centers()
-        return np.array(
-            [xs[cols].min() - 0.005, ys[rows].min() - 0.005, xs[cols].max() + 0.005, ys[rows].max() + 0.005]
-        )
 
     # ------------------------------------------------------------------ primitives
     def _move(
@@ -241,15 +291,25 @@ class ScriptedExpert:
 
 
 def run_expert_episode(
-    seed: int, friction: str = "nominal", image_size: int = 64, max_ticks: int | None = None
+    seed: int,
+    friction: str = "nominal",
+    image_size: int = 64,
+    max_ticks: int | None = None,
+    scene: str = "fixed",
+    config: ExpertConfig | None = None,
+    render: bool = True,
 ) -> Episode:
-    """One scripted demonstration. Frame t = observation at tick t + action commanded at tick t."""
-    cfg = EnvConfig(image_size=image_size)
+    """One scripted demonstration. Frame t = observation at tick t + action commanded at tick t.
+
+    ``render=False`` records no policy images (the expert still renders its inspections): 3-4x
+    cheaper, for the physics-only checks that read only the metadata.
+    """
+    cfg = EnvConfig(image_size=image_size, render=render)
     env = WipeEnv(cfg if max_ticks is None else replace(cfg, time_limit=max_ticks))
     try:
-        obs, info = env.reset(seed=seed, options={"friction": friction})
+        obs, info = env.reset(seed=seed, options={"friction": friction, "scene": scene})
         start_img = env.render_board()
-        expert = ScriptedExpert(env, np.random.default_rng([seed, 0x57495045]))
+        expert = ScriptedExpert(env, np.random.default_rng([seed, 0x57495045]), config)
         images: dict[str, list[np.ndarray]] = {n: [] for n in obs["pixels"]}
         states, actions, phases = [], [], []
         ended = False
@@ -266,6 +326,7 @@ def run_expert_episode(
             obs, _, terminated, truncated, info = env.step(action)
             ended = terminated or truncated
         end_img = env.render_board()
+        env_rest_error = env.tool_rest_error()
     finally:
         env.close()
     legal = WIPING_GRAPH.is_legal_sequence(phases)
@@ -273,11 +334,16 @@ def run_expert_episode(
     meta = {
         "seed": seed,
         "friction": info["friction"],
+        "scene": scene,
+        "benchmark": BENCHMARK,
         "source": "scripted",
         "success": success,
         "wipe_completion": wipe_completion(start_img, end_img),  # paper metric, board images
         "dirt_remaining": info["dirt_remaining"],  # privileged texel count, for comparison
         "rework_count": expert.rework_count,
+        "inspection_ink_cm2": [round(r.area_cm2, 3) for r in expert.inspections],
+        "push_max": round(max(expert.pushes, default=0.0), 4),
+        "tool_rest_error": [round(v, 4) for v in env_rest_error],
         "n_ticks": len(phases),
         "diverged": bool(info["diverged"]),
     }

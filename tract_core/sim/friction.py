@@ -1,17 +1,22 @@
 """Board friction as unmodeled contact dynamics (the disturbance the paper's integrator exists for).
 
-Under compliant control the pad slides only once the spring force beats Coulomb friction, so a
-tangential attractor offset dx moves the pad by about dx − μ F_n / K (NOTES). With K = 1000 N/m
-and F_n ≈ 15 N the pad stops short by 4.5 mm at the nominal μ = 0.3, but by 2-4 cm on a patch of
-μ = 1.5-2.5: a stroke shorter than that does not move the pad at all (a stall).
+Under compliant control the pad slides only once the spring force beats Coulomb friction, so the
+pressed pad has a dead band μ F_n / K around the attractor (NOTES). The demonstrator drives it with
+a lead L = 1.2-1.5 cm and pushes up to 2 cm more when it sticks (``ExpertConfig``). The ranges are
+chosen from that physics (docs/task.md, "Friction"), before any training:
 
-- ``nominal``: board μ = 0.30 (felt on a whiteboard), no patches. Used for demonstrations.
-- ``perturbed``: board μ ~ U(0.45, 0.80) and 2-4 square patches of μ ~ U(1.5, 2.5), 4-8 cm wide,
-  inside the dirt region: sticky residue, invisible to the cameras (geom group 4), flush with the
-  board top. Drawn from the episode seed, so a seed reproduces the same surface.
+- Sticky spots (residue, invisible, flush with the board): μ ~ U(0.9, 1.2). At F_n ≈ 20-25 N and
+  K = 1000 N/m their dead band is 1.8-3.0 cm: beyond the demonstrator's lead (the pad stops) and
+  within lead + push (3.2-3.5 cm, the pad gets through when pushed).
+- ``nominal`` (demonstrations): board μ = 0.30 (felt on a whiteboard, dead band 0.6-0.8 cm < L) and
+  one sticky spot of 4-6 cm: every real board has one, and it is where demonstrations push.
+- ``perturbed`` (seeded): board μ ~ U(0.40, 0.55) (dead band 0.8-1.4 cm: the led pad slows to a
+  crawl) and 2-4 sticky spots of 4-8 cm inside the dirt region.
+- ``top``: the top of the perturbed ranges (μ 0.55, four 8 cm spots at μ 1.2), for the physics-only
+  precondition table.
 
-MuJoCo combines two geoms' friction by the maximum, and the pad's own μ (0.1) is below every board
-value, so the board or patch value is the contact's friction.
+Drawn from the episode seed's friction stream, so a seed reproduces the same surface. MuJoCo combines
+two geoms' friction by the maximum, and the pad's own μ (0.1) is below every board value.
 """
 
 from __future__ import annotations
@@ -23,14 +28,17 @@ import numpy as np
 
 from tract_core.sim.scene import SceneConfig, SceneIds
 
-CONDITIONS = ("nominal", "perturbed")
+CONDITIONS = ("nominal", "perturbed")  # the evaluation's conditions
+PHYSICS_CONDITIONS = (*CONDITIONS, "top")  # plus the top of the perturbed range (precondition table)
 
 
 @dataclass(frozen=True)
 class FrictionConfig:
     nominal_mu: float = 0.30
-    perturbed_mu: tuple[float, float] = (0.45, 0.80)
-    patch_mu: tuple[float, float] = (1.5, 2.5)
+    nominal_patches: tuple[int, int] = (1, 1)  # inclusive
+    nominal_patch_half: tuple[float, float] = (0.02, 0.03)  # [m]
+    perturbed_mu: tuple[float, float] = (0.40, 0.55)
+    patch_mu: tuple[float, float] = (0.9, 1.2)
     n_patches: tuple[int, int] = (2, 4)  # inclusive
     patch_half: tuple[float, float] = (0.02, 0.04)  # [m], <= SceneConfig.patch_max_half
     patch_region: float = 0.09  # patch centres within +-this of the board centre [m]
@@ -39,24 +47,25 @@ class FrictionConfig:
 def sample_friction(condition: str, rng: np.random.Generator, config: FrictionConfig | None = None) -> dict:
     """A JSON-able surface description: condition, board μ and patches (board-frame centre, half size, μ)."""
     c = config or FrictionConfig()
+    if condition not in PHYSICS_CONDITIONS:
+        raise ValueError(f"friction must be one of {PHYSICS_CONDITIONS}, got {condition!r}")
     if condition == "nominal":
-        return {"condition": "nominal", "board_mu": c.nominal_mu, "patches": []}
-    if condition != "perturbed":
-        raise ValueError(f"friction must be one of {CONDITIONS}, got {condition!r}")
-    n = int(rng.integers(c.n_patches[0], c.n_patches[1] + 1))
+        board, count, half, mu = c.nominal_mu, c.nominal_patches, c.nominal_patch_half, c.patch_mu
+    elif condition == "perturbed":
+        board, count, half, mu = float(rng.uniform(*c.perturbed_mu)), c.n_patches, c.patch_half, c.patch_mu
+    else:
+        top = c.perturbed_mu[1], (c.n_patches[1],) * 2, (c.patch_half[1],) * 2, (c.patch_mu[1],) * 2
+        board, count, half, mu = top
+    n = int(rng.integers(count[0], count[1] + 1))
     patches = [
         {
             "center": [round(float(v), 4) for v in rng.uniform(-c.patch_region, c.patch_region, 2)],
-            "half": round(float(rng.uniform(*c.patch_half)), 4),
-            "mu": round(float(rng.uniform(*c.patch_mu)), 3),
+            "half": round(float(rng.uniform(*half)), 4),
+            "mu": round(float(rng.uniform(*mu)), 3),
         }
         for _ in range(n)
     ]
-    return {
-        "condition": "perturbed",
-        "board_mu": round(float(rng.uniform(*c.perturbed_mu)), 3),
-        "patches": patches,
-    }
+    return {"condition": condition, "board_mu": round(float(board), 3), "patches": patches}
 
 
 def apply_friction(model: mujoco.MjModel, ids: SceneIds, scene: SceneConfig, surface: dict) -> None:

@@ -11,7 +11,7 @@ them apart is whether the pad has wiped since the last P2. Transitions (threshol
     P3 -> P4  pad off the board (F_n < ``release_force`` and ``liftoff`` above it)
     P4 -> P2  (rework) after rising ``inspect`` above the board, the pad descends over the board and
               comes back below ``approach``
-    P4 -> P5  the grasped tool leaves the board area (towards the holder)
+    P4 -> P5  the grasped tool comes within ``near_holder`` of the holder (horizontally)
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ class SimFacts:
     pad_height: float  # [m] lowest pad-bottom corner above the board top
     pad_vz: float  # [m/s] tool vertical velocity
     over_board: bool  # pad centre above the board (with a margin)
+    to_holder: float  # [m] horizontal distance of the pad centre from its resting pose
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class OracleConfig:
     inspect: float = 0.04
     approach: float = 0.03
     descend_speed: float = 0.02
+    near_holder: float = 0.12
 
 
 class PhaseOracle:
@@ -70,7 +72,7 @@ class PhaseOracle:
             self._inspected = False
         elif p == Phase.P4:
             self._inspected |= f.pad_height > c.inspect
-            if f.grasped and not f.over_board:
+            if f.grasped and f.to_holder < c.near_holder:
                 nxt = Phase.P5
             elif (
                 self._inspected and f.over_board and f.pad_height < c.approach and f.pad_vz < -c.descend_speed

@@ -38,6 +38,8 @@ ARM_ARMATURE = 0.1  # reflected rotor inertia [kg m^2]
 HOME_Q = np.array([0.0, -0.187, 0.0, -2.094, 0.0, 0.337, 0.0])  # TCP pointing down at (0.5, 0, 0.40)
 FINGER_OPEN = 0.04  # per-finger travel [m]
 
+HOLDER_FLOOR = 0.004  # top of the holder's floor plate [m]: the tool rests on it
+
 POLICY_GEOMGROUP = (0, 1, 1, 1, 0, 0)
 BOARD_GEOMGROUP = (0, 1, 0, 0, 0, 0)
 DASHBOARD_GEOMGROUP = (1, 1, 1, 0, 0, 0)
@@ -56,6 +58,11 @@ class SceneConfig:
     grasp_below_top: float = 0.02  # TCP depth below the handle top at grasp (fingertips clear the pad)
     holder_center: tuple[float, float] = (0.40, -0.30)
     holder_clearance: float = 0.006
+    holder_rail_height: float = 0.016  # rail top above the table
+    lead_in: float = 0.03  # 45° chamfer above the rails: horizontal (= vertical) extent [m]
+    holder_mu: float = 0.1  # PTFE-lined dock (floor, rails, guides): a tool landing on them slides in
+    overhead_height: float = 1.0  # overhead board camera above the table [m]
+    overhead_margin: float = 0.01  # field of view past the board edge [m]
     n_patches: int = 4
     patch_max_half: float = 0.04  # compiled patch size; the friction model shrinks them per episode
     offscreen: int = 256  # offscreen framebuffer edge [px], >= every render size
@@ -67,6 +74,10 @@ def _scene_xml(c: SceneConfig) -> str:
     px, py, pz = c.pad_half
     hx, hy, hz = c.handle_half
     rx, ry = px + c.holder_clearance, py + c.holder_clearance
+    rail_top = c.holder_rail_height
+    rail_h, rail_z = (rail_top - HOLDER_FLOOR) / 2, (rail_top + HOLDER_FLOOR) / 2
+    reach = c.board_half + c.overhead_margin
+    overhead_fovy = np.degrees(2 * np.arctan(reach / (c.overhead_height - tb)))
     patches = "\n".join(
         f'<geom name="patch{i}" type="box" size="{c.patch_max_half} {c.patch_max_half} 0.003" '
         f'pos="{bx} {by} {tb - 0.003}" group="4" rgba="0 0 0 0" contype="1" conaffinity="1"/>'
@@ -91,7 +102,7 @@ def _scene_xml(c: SceneConfig) -> str:
     <default class="scene">
       <geom group="1" contype="1" conaffinity="1" condim="3" friction="0.5 0.005 0.0001"/>
       <default class="holder">
-        <geom type="box" rgba=".2 .2 .25 1"/>
+        <geom type="box" rgba=".2 .2 .25 1" friction="{c.holder_mu} 0.005 0.0001"/>
       </default>
     </default>
   </default>
@@ -107,13 +118,14 @@ def _scene_xml(c: SceneConfig) -> str:
     </body>
     {patches}
     <body name="holder" pos="{c.holder_center[0]} {c.holder_center[1]} 0" childclass="holder">
-      <geom size="{rx + 0.01} {ry + 0.01} 0.002" pos="0 0 0.002"/>
-      <geom size="0.005 {ry + 0.01} 0.006" pos="{rx + 0.005} 0 0.01"/>
-      <geom size="0.005 {ry + 0.01} 0.006" pos="{-rx - 0.005} 0 0.01"/>
-      <geom size="{rx} 0.005 0.006" pos="0 {ry + 0.005} 0.01"/>
-      <geom size="{rx} 0.005 0.006" pos="0 {-ry - 0.005} 0.01"/>
+      <geom size="{rx + 0.01} {ry + 0.01} {HOLDER_FLOOR / 2}" pos="0 0 {HOLDER_FLOOR / 2}"/>
+      <geom size="0.005 {ry + 0.01} {rail_h}" pos="{rx + 0.005} 0 {rail_z}"/>
+      <geom size="0.005 {ry + 0.01} {rail_h}" pos="{-rx - 0.005} 0 {rail_z}"/>
+      <geom size="{rx} 0.005 {rail_h}" pos="0 {ry + 0.005} {rail_z}"/>
+      <geom size="{rx} 0.005 {rail_h}" pos="0 {-ry - 0.005} {rail_z}"/>
+      {_lead_in(rx, ry, rail_top, c.lead_in)}
     </body>
-    <body name="tool" pos="{c.holder_center[0]} {c.holder_center[1]} {0.004 + pz}">
+    <body name="tool" pos="{c.holder_center[0]} {c.holder_center[1]} {HOLDER_FLOOR + pz}">
       <freejoint name="tool"/>
       <geom name="pad" class="scene" type="box" size="{px} {py} {pz}" mass="0.15" rgba="0.15 0.35 0.75 1"
             friction="0.1 0.005 0.0001"/>
@@ -125,6 +137,7 @@ def _scene_xml(c: SceneConfig) -> str:
     <body name="workspace" pos="0.42 -0.05 0.12"/>
     <camera name="external" pos="1.05 -0.30 0.60" mode="targetbody" target="workspace" fovy="58"/>
     <camera name="board" pos="{bx} {by} 0.8" projection="orthographic" fovy="{2 * hb}"/>
+    <camera name="overhead" pos="{bx} {by} {c.overhead_height}" fovy="{overhead_fovy:.4f}"/>
   </worldbody>
   <equality>
     <!-- stiff: with the default solref 0.02 / torquescale 1 the tool twisted 0.5 rad in the hand -->
@@ -136,6 +149,28 @@ def _scene_xml(c: SceneConfig) -> str:
   </actuator>
 </mujoco>
 """
+
+
+def _lead_in(rx: float, ry: float, top: float, width: float) -> str:
+    """Four 45° guide plates from the rails' inner top edges outward and up by ``width``.
+
+    A tool released up to ``width`` + clearance off its slot lands on a plate and slides in:
+    tan 45° = 1 beats the dock's μ (the floor's too, so the tool does not wedge between a plate and
+    the floor). Each plate's inner face passes through its rail's inner top edge; the plates run
+    past the corners so that the funnel is closed.
+    """
+    h = 0.002  # plate half thickness
+    s = width / np.sqrt(2.0)  # half length along the slope
+    out = width / 2 + h / np.sqrt(2.0)  # plate centre beyond the inner edge
+    z = top + width / 2 - h / np.sqrt(2.0)
+    plates = []
+    for sign in (1, -1):
+        plates.append((f"{sign * (rx + out)} 0 {z}", f"{s} {ry + width} {h}", f"{-sign} 0 1"))
+        plates.append((f"0 {sign * (ry + out)} {z}", f"{rx + width} {s} {h}", f"0 {-sign} 1"))
+    return "\n".join(
+        f'<geom name="lead_in{i}" pos="{pos}" size="{size}" zaxis="{zaxis}" rgba=".55 .58 .62 1"/>'
+        for i, (pos, size, zaxis) in enumerate(plates)
+    )
 
 
 def _motor(joint: str, limit: float) -> str:

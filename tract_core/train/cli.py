@@ -5,10 +5,10 @@
                 [--policy-config JSON] [--train-config JSON]
 
 OUT receives ``model.safetensors`` + ``config.json`` (policy hyperparameters, normalisation stats,
-fitted Manager and integrator parameters under ``extra``), ``command.txt``, ``metrics.jsonl`` and
-``stages/`` (per-stage training state). Re-running the same command resumes from the last
-checkpoint; a finished run is left as it is. Under ``torchrun`` (WORLD_SIZE > 1) every rank trains
-on its shard of each global batch and rank 0 writes.
+fitted Manager and integrator parameters and the world it was trained in under ``extra``),
+``command.txt``, ``metrics.jsonl`` and ``stages/`` (per-stage training state). Re-running the same
+command resumes from the last checkpoint; a finished run is left as it is. Under ``torchrun``
+(WORLD_SIZE > 1) every rank trains on its shard of each global batch and rank 0 writes.
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) -> int:
     progress = not args.no_progress and dist.main
-    data = load_demonstrations(args.data, train_cfg.window, progress=progress)
+    data, world = load_demonstrations(args.data, train_cfg.window, progress=progress)
     image_size = int(data.episodes[0].images.shape[-1])
     try:
         policy_cfg = PolicyConfig.from_dict(
@@ -167,8 +167,13 @@ def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) 
         )
     except (TypeError, ValueError) as exc:
         raise UsageError(f"bad policy configuration: {exc}") from exc
-    if (policy_cfg.horizon, policy_cfg.exec_len) != (train_cfg.window.horizon, train_cfg.window.history):
-        raise UsageError("set horizon / exec_len through --train-config's window, not --policy-config")
+    window = train_cfg.window
+    if (policy_cfg.horizon, policy_cfg.exec_len, policy_cfg.cameras) != (
+        window.horizon,
+        window.history,
+        window.cameras,
+    ):
+        raise UsageError("set horizon, exec_len and cameras through --train-config's window")
 
     out: Path = args.out
     identity = _identity(args, policy_cfg, train_cfg)
@@ -194,6 +199,7 @@ def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) 
         if dist.world > 1:
             command = f"torchrun --nproc_per_node {dist.world} -m tract_core.cli {shlex.join(sys.argv[1:])}"
         extra["command"] = command
+        extra["world"] = world
         save_checkpoint(out, model, policy_cfg, extra)
         (out / "command.txt").write_text(command + "\n")
         (out / RUN_FILE).write_text(json.dumps({**identity, "finished": True}, indent=2))

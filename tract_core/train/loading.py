@@ -12,6 +12,7 @@ from tract_core.errors import UsageError
 from tract_core.train.stats import NormStats, compute_stats, load_dataset_stats
 from tract_core.train.timegrid import to_deployment_grid
 from tract_core.train.windows import WindowConfig, WindowDataset
+from tract_core.world import BENCHMARK, declaration
 
 
 def dataset_stats(ds: LeRobotDataset) -> NormStats:
@@ -25,17 +26,29 @@ def dataset_stats(ds: LeRobotDataset) -> NormStats:
     )
 
 
-def load_demonstrations(root: str | Path, cfg: WindowConfig, progress: bool = True) -> WindowDataset:
-    """Decode every episode once (uint8 in memory), resample it to 30 Hz and cut its windows."""
+def load_demonstrations(
+    root: str | Path, cfg: WindowConfig, progress: bool = True
+) -> tuple[WindowDataset, dict]:
+    """Decode every episode once (uint8 in memory), resample it to 30 Hz and cut its windows.
+
+    Also returns the world the checkpoint will declare (``extra["world"]``): the dataset's
+    benchmark, the scenes its episodes were recorded in and the policy cameras of ``cfg``.
+    """
     root = Path(root)
     if not root.exists():
         raise UsageError(f"dataset {root} does not exist")
     ds = LeRobotDataset(root)
     if len(ds) == 0:
         raise UsageError(f"dataset {root} holds no episodes")
+    if ds.benchmark != BENCHMARK:
+        raise UsageError(
+            f"dataset {root} was recorded on benchmark {ds.benchmark}, this is {BENCHMARK}: "
+            "record it again (tract demos --out DIR)"
+        )
     missing = set(cfg.cameras) - set(ds.cameras)
     if missing:
         raise UsageError(f"dataset {root} lacks camera(s) {sorted(missing)}; it has {ds.cameras}")
     stats = dataset_stats(ds)
     episodes = (to_deployment_grid(e, float(ds.fps)) for e in ds)
-    return WindowDataset(tqdm(episodes, total=len(ds), desc="load", disable=not progress), stats, cfg)
+    windows = WindowDataset(tqdm(episodes, total=len(ds), desc="load", disable=not progress), stats, cfg)
+    return windows, declaration(ds.scenes, cfg.cameras, ds.benchmark)

@@ -7,7 +7,7 @@
     freeze    the nominal generator (encoder, generator, CVAE) and the ordinary TE stop changing
     manager   supervised fitting of A_phase, A_auth and the rework head with their own optimizer
     calibrate offline phase-autoregressive calibration of the Manager (tract_core.train.calibrate)
-    integrator σ and per-phase thresholds from the demonstrations (tract_core.integrator)
+    integrator σ and per-phase θ, active flags and g_p from the demonstrations (tract_core.integrator)
 
 Which stages an arch trains is ``policy.losses.ARCH_STAGES``; calibration runs for archs with phase
 heads, integrator fitting for the archs that deploy it (flat T_U and TRACT T_F). Each stage has a
@@ -281,11 +281,16 @@ def calibrate_manager(model: TractModel, data: WindowDataset, cfg: TrainConfig, 
 
 
 def fit_integrator(data: WindowDataset) -> dict:
-    """Integrator σ and per-phase parameters from the demonstrations on the 30 Hz grid (after the freeze)."""
+    """Integrator σ and per-phase parameters from the demonstrations on the 30 Hz grid (after the freeze).
+
+    Returns the checkpoint ``extra`` entries: ``integrator`` (``IntegratorConfig.to_dict()``) and
+    ``integrator_fit`` (what was measured per phase, ``IntegratorFit.report()``)."""
     actions = np.concatenate([e.raw_action for e in data.episodes])
+    states = np.concatenate([e.raw_state for e in data.episodes])
     phases = np.concatenate([e.phase for e in data.episodes])
     episode = np.concatenate([np.full(len(e.phase), i) for i, e in enumerate(data.episodes)])
-    return fit_integrator_params(actions, phases, episode, fps=30.0).to_dict()
+    fit = fit_integrator_params(actions, states, phases, episode, fps=30.0)
+    return {"integrator": fit.config.to_dict(), "integrator_fit": fit.report()}
 
 
 def run_pipeline(model: TractModel, data: WindowDataset, cfg: TrainConfig, ctx: RunContext) -> dict:
@@ -302,5 +307,5 @@ def run_pipeline(model: TractModel, data: WindowDataset, cfg: TrainConfig, ctx: 
         extra["manager"] = report["config"]
         extra["calibration"] = {k: v for k, v in report.items() if k != "history"}
     if cfg.arch in INTEGRATOR_ARCHS:
-        extra["integrator"] = fit_integrator(data)
+        extra.update(fit_integrator(data))
     return extra

@@ -2,7 +2,7 @@
 
 A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
 
-- the observation (both views, normalised 13-D state) and the strictly past executed commands
+- the observation (the configured views, normalised 13-D state) and the strictly past executed commands
   h_exec = a_{t-K..t-1} (the recorded actions: in a demonstration what was commanded is what was
   executed), oldest first, with a mask for ticks before the episode start — a_t itself is never in
   h_exec (Eq. 1: a^exec_{<t});
@@ -42,6 +42,7 @@ from tract_core.routing import hard_boundary_target
 from tract_core.spaces import ACTION_DIM
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.train.stats import NormStats
+from tract_core.world import CAMERAS
 
 
 @dataclass(frozen=True)
@@ -49,13 +50,14 @@ class WindowConfig:
     horizon: int = 30  # H
     history: int = 10  # K
     lag_max: int = 1  # d ~ U{0..lag_max}; d > 0 conditions on the previous segment's phase
-    cameras: tuple[str, ...] = ("external", "wrist")
+    cameras: tuple[str, ...] = CAMERAS
 
 
 @dataclass
 class _EpisodeArrays:
     images: np.ndarray  # uint8 [T, V, 3, h, w]
     raw_action: np.ndarray  # [T, 7] in environment units (integrator fitting, safety box)
+    raw_state: np.ndarray  # [T, 13] in environment units (integrator fitting: contact force, lead)
     state: np.ndarray  # [T, 13] normalised
     action: np.ndarray  # [T, 7] normalised
     phase: np.ndarray  # [T]
@@ -147,6 +149,7 @@ class WindowDataset:
         return _EpisodeArrays(
             images=np.ascontiguousarray(images),
             raw_action=ep.action.astype(np.float32),
+            raw_state=ep.state.astype(np.float32),
             state=state,
             action=action,
             phase=phase,
