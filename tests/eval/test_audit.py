@@ -129,3 +129,23 @@ def test_audit_refuses_an_unrouted_checkpoint(tmp_path):
 @pytest.mark.parametrize("bad", [["--workers", "0"], ["--episodes", "0"]])
 def test_audit_bad_args(tmp_path, bad):
     assert main(["audit", "--checkpoint", str(tmp_path), "--data", str(tmp_path), *bad]) == 2
+
+
+def test_audit_refuses_a_dataset_without_the_checkpoints_cameras(tmp_path, capsys):
+    ep = _episode(0)
+    data = tmp_path / "demos"
+    LeRobotWriter(data).append(
+        Episode(
+            images={"external": ep.images["external"]},
+            state=ep.state,
+            action=ep.action,
+            phase=ep.phase,
+            meta=ep.meta,
+        )
+    )
+    root = random_checkpoints(tmp_path / "ckpt")
+    args = ["audit", "--checkpoint", str(root / "tract"), "--data", str(data), "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "a.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "overhead" in err and "wrist" in err
+    assert not (tmp_path / "a.json").exists()

@@ -47,7 +47,7 @@ def test_outputs_and_fitted_parameters(runs, tiny_dataset):
         assert cfg.arch == arch and cfg.norm is not None and cfg.safety_box is not None
         assert extra["command"] == (out / "command.txt").read_text().strip()
         assert ("manager" in extra) == (arch != "act")
-        assert ("integrator" in extra) == (arch in ("flat", "tract"))
+        assert ("integrator" in extra) == ("integrator_fit" in extra) == (arch in ("flat", "tract"))
         assert extra["world"] == {"benchmark": BENCHMARK, "scenes": list(SCENES), "cameras": list(CAMERAS)}
         if arch != "act":
             PhaseManagerConfig.from_dict(extra["manager"])

@@ -26,7 +26,12 @@ from tract_core.world import parse_scene
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, required=True, help="dataset directory (created, or appended to)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("data/default"),
+        help="dataset directory, created or appended to (default data/default)",
+    )
     parser.add_argument("--episodes", type=int, default=50, help="number of episodes to add (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i (default 0)")
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
