@@ -15,7 +15,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import statistics
 from collections.abc import Callable, Iterable
-from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -98,9 +97,11 @@ def holder_check(seeds: list[int], offset: float = 0.02, workers: int = 1) -> di
 
 
 # ---------------------------------------------------------------------- visibility
-def _at_first_inspection(env: WipeEnv, seed: int, friction: str = "nominal") -> None:
-    """Run the expert on ``env`` until it holds still at its first inspection pose."""
+def _at_first_inspection(env: WipeEnv, seed: int, friction: str = "nominal") -> np.ndarray:
+    """Run the expert on ``env`` until it holds still at its first inspection pose; returns the
+    seed's marker mask as drawn at reset."""
     _, info = env.reset(seed=seed, options={"friction": friction})
+    initial = env.dirt.mask.copy()
     expert = ScriptedExpert(env, np.random.default_rng([seed, 0x57495045]))
     still = 0
     while True:
@@ -113,7 +114,7 @@ def _at_first_inspection(env: WipeEnv, seed: int, friction: str = "nominal") -> 
         far = env.pad_frame()[0][0] < env.config.scene.board_center[0] - env.config.scene.board_half
         still = still + 1 if phase == Phase.P4 and far and np.allclose(prev, action[:3]) else 0
         if still >= 3:
-            return
+            return initial
 
 
 def _visibility_row(seed: int, fractions: tuple[float, ...], image_size: int, threshold: int) -> dict:
@@ -121,8 +122,7 @@ def _visibility_row(seed: int, fractions: tuple[float, ...], image_size: int, th
 
     env = WipeEnv(EnvConfig(image_size=image_size))
     try:
-        _at_first_inspection(env, seed)
-        initial = _initial_mask(env, seed)
+        initial = _at_first_inspection(env, seed)
         rng = np.random.default_rng([seed, 2])
         rows, cols = np.nonzero(initial)
         out = {}
@@ -145,16 +145,6 @@ def _visibility_row(seed: int, fractions: tuple[float, ...], image_size: int, th
         return out
     finally:
         env.close()
-
-
-def _initial_mask(env: WipeEnv, seed: int) -> np.ndarray:
-    """The seed's marker pattern as drawn at reset (the env's dirt stream of that seed)."""
-    probe = WipeEnv(replace(env.config, render=False))
-    try:
-        probe.reset(seed=seed)
-        return probe.dirt.mask.copy()
-    finally:
-        probe.close()
 
 
 def visibility_table(
