@@ -26,7 +26,23 @@ def test_n0_preset_is_eq_9_and_baselines_drop_the_route_terms() -> None:
     assert StageSpec.preset("N2", "tract").weights["sb"] == 0.2
     assert StageSpec.preset("N3", "tract").weights["sb_soft"] == 0.2
     assert "sb" not in StageSpec.preset("N3", "tract").weights
-    assert set(StageSpec.preset("N2", "flat").weights) == {"chunk7d", "overlap", "te"}
+    assert set(StageSpec.preset("N2", "flat").weights) == {
+        "action",
+        "grip",
+        "safe",
+        "chunk7d",
+        "overlap",
+        "te",
+    }
+
+
+def test_history_refinement_adds_its_terms_to_the_n0_objective() -> None:
+    n0 = StageSpec.preset("N0", "tract").weights
+    for stage, boundary in (("N1", set()), ("N2", {"sb"}), ("N3", {"sb_soft"})):
+        w = StageSpec.preset(stage, "tract").weights
+        assert {k: v for k, v in n0.items() if k != "sb"}.items() <= w.items()
+        assert set(w) - set(n0) - {"sb_soft"} == {"chunk7d", "overlap", "te"}
+        assert {k for k in ("sb", "sb_soft") if k in w} == boundary
 
 
 def test_stage_spec_rejects_what_the_curriculum_forbids() -> None:

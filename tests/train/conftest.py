@@ -39,6 +39,7 @@ TINY_TRAIN = {
     },
     "log_every": 1,
     "ckpt_every": 6,
+    "shift_pixels": 1,  # of 16 px, as the default 4 is of 64
     "window": {"horizon": 8, "history": 3, "lag_max": 3},
     "calibration": {
         "advance_threshold": [0.3, 0.5, 0.7],
@@ -145,6 +146,11 @@ def assert_every_term_decreases(logs: list[dict], arch: str) -> None:
             # at init every decoded attractor sits inside the box (the hinge is 0 and cannot fall);
             # learning to reach the board may cross the 5 mm floor margin a little
             assert last < 0.05, f"{arch} safe rose to {last:.4f} (normalised units)"
+            continue
+        if where[0] != stages[0] and term == "chunk7d":
+            # refinement keeps N0's action terms, and chunk-7D is their 7-D union: on the toy data
+            # N0 has already brought it to its floor, so refinement must hold it there, not beat it
+            assert last < 1.01 * first, f"{arch} chunk7d ({where[0]}..{where[-1]}): {first:.4f} -> {last:.4f}"
             continue
         assert last < first, f"{arch} {term} ({where[0]}..{where[-1]}): {first:.4f} -> {last:.4f}"
     for stage in ("N0", "manager"):

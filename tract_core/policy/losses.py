@@ -48,12 +48,16 @@ ARCH_STAGES: dict[str, tuple[str, ...]] = {
 }
 """ACT is trained as ACT (one stage); the routed and flat generators share the full curriculum."""
 
-_HISTORY = {"chunk7d": 10.0, "overlap": 10.0, "te": 10.0}  # our weights: the paper gives none
+_N0 = {"action": 10.0, "sb": 1.0, "route": 5.0, "grip": 10.0, "safe": 10.0, "alias": 1.0}  # Eq. 9
+# History refinement "adds" its terms to the nominal objective (Method, after Eq. 9). The N0 terms
+# stay, except its weight-1 hard boundary: N2 and N3 carry the paper's weight-0.2 boundary terms in
+# its place, and N1 none. The history weights are ours (the paper gives none).
+_REFINE = {**{k: w for k, w in _N0.items() if k != "sb"}, "chunk7d": 10.0, "overlap": 10.0, "te": 10.0}
 _PRESETS: dict[str, dict[str, float]] = {
-    "N0": {"action": 10.0, "sb": 1.0, "route": 5.0, "grip": 10.0, "safe": 10.0, "alias": 1.0},  # Eq. 9
-    "N1": _HISTORY,
-    "N2": {**_HISTORY, "sb": 0.2},
-    "N3": {**_HISTORY, "sb_soft": 0.2},
+    "N0": _N0,
+    "N1": _REFINE,
+    "N2": {**_REFINE, "sb": 0.2},
+    "N3": {**_REFINE, "sb_soft": 0.2},
     "manager": {"phase": 1.0, "advance": 1.0, "rework": 1.0},
 }
 _ACT_N0 = {"action": 1.0, "kl": 10.0}  # ACT: L1 + kl_weight 10

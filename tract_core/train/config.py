@@ -39,6 +39,7 @@ class TrainConfig:
     # linear ramp to 1 (predicted soft gates) ending at ramp_end_frac, then 1
     oracle_frac: float = 0.3
     ramp_end_frac: float = 0.7
+    shift_pixels: int = 4  # random-shift augmentation of every training stage (train/augment.py)
     log_every: int = 10
     ckpt_every: int = 250
     window: WindowConfig = field(default_factory=WindowConfig)
@@ -49,6 +50,8 @@ class TrainConfig:
         names = tuple(s.name for s in self.stages)
         if names != ARCH_STAGES[self.arch]:
             raise ValueError(f"arch {self.arch!r} trains stages {ARCH_STAGES[self.arch]}, got {names}")
+        if self.shift_pixels < 0:
+            raise ValueError("shift_pixels must be >= 0")
         if not 0.0 <= self.oracle_frac <= self.ramp_end_frac <= 1.0:
             raise ValueError("need 0 <= oracle_frac <= ramp_end_frac <= 1")
 

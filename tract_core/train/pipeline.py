@@ -31,6 +31,7 @@ from tqdm import tqdm
 from tract_core.integrator import fit_integrator_params
 from tract_core.policy.losses import StageSpec
 from tract_core.policy.model import TractModel
+from tract_core.train.augment import random_shift
 from tract_core.train.calibrate import EpisodeEvidence, calibrate
 from tract_core.train.config import TrainConfig
 from tract_core.train.distributed import DistContext, barrier, check_replicas, mean_over_ranks
@@ -183,6 +184,7 @@ def train_stage(
         idx, lags = batches.draw(step, cfg.window.lag_max)
         batch = _to_device(data.batch(anchors[idx], sched.seq_len, lags), ctx.dist.device)
         torch.manual_seed(_seed(cfg.seed, index, step, ctx.dist.rank, 0))
+        batch["images"] = random_shift(batch["images"], cfg.shift_pixels)
         terms = objective(batch, spec)
         optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
