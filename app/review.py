@@ -36,6 +36,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.paths import inside
 from app.rerun_viewer import RerunViewer
 from tract_core.eval.outputs import TRIALS
 from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
@@ -115,6 +116,8 @@ class Catalog:
         trials: dict[str, Trial] = {}
         seen: set[str] = set()
         for parquet in sorted(self.results.rglob(TRIALS)) if self.results.is_dir() else []:
+            if inside(self.results, parquet.relative_to(self.results)) is None:
+                continue  # a symlink out of the results directory
             run_dir = parquet.parent
             name = run_dir.resolve().name  # part of every trial key, see trial_key
             if name in seen:
@@ -128,7 +131,8 @@ class Catalog:
                 Run(run_id, label, "eval", run_dir, parquet.stat().st_mtime, tuple(t.id for t in found))
             )
             trials |= {t.id: t for t in found}
-        files = sorted(self.recordings.glob("*.rrd")) if self.recordings.is_dir() else []
+        listed = sorted(self.recordings.glob("*.rrd")) if self.recordings.is_dir() else []
+        files = [p for p in listed if (q := inside(self.recordings, p.name)) is not None and q.is_file()]
         if files:
             run_id = self.store.opaque(f"run:{RECORDINGS}")
             found = [self._cached(p, lambda p, r=run_id: self._recording_trial(p, r)) for p in files]
@@ -143,9 +147,9 @@ class Catalog:
         run_dir = parquet.parent
         out = []
         for row in load_trials(run_dir).iter_rows(named=True):
-            rec = run_dir / row["recording"] if row["recording"] else None
+            rec = inside(run_dir, row["recording"]) if row["recording"] else None
             if rec is None or not rec.is_file():
-                continue  # run with --no-record: nothing to watch
+                continue  # run with --no-record (nothing to watch), or a path out of its run directory
             key = trial_key(run_dir, row["trial_id"])
             facts = {"run": run_dir.name, **row}
             out.append(

@@ -9,9 +9,12 @@ two ticks. Nothing here computes telemetry; it reports the TickRecords the loop 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import re
+from collections.abc import Iterable
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -24,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
+from app.paths import inside
 from app.rerun_viewer import RerunViewer
 from app.session import InvalidRequest, RunConfig, Session, Speed, State, Status
 from tract_core.errors import UsageError
@@ -262,13 +266,14 @@ def create_app(
     @app.get("/api/recordings", response_model=list[RecordingOut], tags=["recordings"])
     def list_recordings() -> list[RecordingOut]:
         """Every .rrd in the recordings directory, newest first."""
-        files = sorted(recordings.glob("*.rrd"), key=lambda p: p.stat().st_mtime, reverse=True)
-        stats = [(p.name, p.stat()) for p in files]
-        return [RecordingOut(name=n, size_bytes=st.st_size, modified=st.st_mtime) for n, st in stats]
+        return [
+            RecordingOut(name=name, size_bytes=st.st_size, modified=st.st_mtime)
+            for name, st in _newest_first(_served(recordings, (p.name for p in recordings.glob("*.rrd"))))
+        ]
 
     def recording(name: str) -> Path:
-        path = recordings / name
-        if not _RECORDING.match(name) or not path.is_file():
+        path = inside(recordings, name) if _RECORDING.match(name) else None
+        if path is None or not path.is_file():
             raise HTTPException(404, f"no recording named {name!r}")
         return path
 
@@ -285,20 +290,21 @@ def create_app(
     @app.get("/api/results", response_model=list[str], tags=["results"])
     def list_results() -> list[str]:
         """JSON result files under the results directory, newest first."""
-        return [str(p.relative_to(results)) for p in _result_files(results)]
+        return [name for name, _ in _result_files(results)]
 
     @app.get("/api/results/latest", response_model=ResultOut, tags=["results"])
     def latest_result() -> ResultOut:
-        """The newest JSON result file (e.g. the evaluation's Table I)."""
-        files = _result_files(results)
-        if not files:
-            raise HTTPException(404, f"no results yet under {results}/ (run `tract eval`)")
-        path = files[0]
-        try:
-            content = json.loads(path.read_text())
-        except ValueError as exc:
-            raise HTTPException(500, f"{path.name} is not valid JSON: {exc}") from exc
-        return ResultOut(name=str(path.relative_to(results)), modified=path.stat().st_mtime, content=content)
+        """The newest readable JSON result file (e.g. the evaluation's Table I); a file that is not
+        JSON (one being written, say) is skipped."""
+        for name, st in _result_files(results):
+            path = inside(results, name)  # again: it may have been replaced since it was listed
+            try:
+                content = json.loads(path.read_text()) if path is not None else None
+            except (OSError, ValueError):
+                continue
+            if isinstance(content, dict | list):
+                return ResultOut(name=name, modified=st.st_mtime, content=content)
+        raise HTTPException(404, f"no results yet under {results}/ that read as JSON (run `tract eval`)")
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -308,10 +314,26 @@ def create_app(
     return app
 
 
-def _result_files(results: Path) -> list[Path]:
+def _served(folder: Path, names: Iterable[str]) -> dict[str, os.stat_result]:
+    """The names that are files inside ``folder`` once resolved (see :func:`inside`), with their stat."""
+    found = {}
+    for name in names:
+        path = inside(folder, name)
+        with contextlib.suppress(OSError):  # removed since it was listed
+            if path is not None and path.is_file():
+                found[name] = path.stat()
+    return found
+
+
+def _newest_first(files: dict[str, os.stat_result]) -> list[tuple[str, os.stat_result]]:
+    return sorted(files.items(), key=lambda f: f[1].st_mtime, reverse=True)
+
+
+def _result_files(results: Path) -> list[tuple[str, os.stat_result]]:
+    """JSON files under ``results`` (relative names), newest first."""
     if not results.is_dir():
         return []
-    return sorted(results.rglob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+    return _newest_first(_served(results, (str(p.relative_to(results)) for p in results.rglob("*.json"))))
 
 
 def _errors(app: FastAPI) -> None:

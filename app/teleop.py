@@ -28,6 +28,7 @@ import viser
 from viser import uplot
 
 from app.loops import FRICTIONS
+from app.paths import inside
 from app.session import Loop, LoopFactory, RunConfig, Session, Speed, State, Status
 from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter, is_dataset
 from tract_core.errors import UsageError
@@ -215,9 +216,8 @@ class Teleop:
     # ---------------------------------------------------------------- datasets
     def dataset_path(self, name: str) -> Path:
         """``name`` under the datasets root; anything that would leave the root is refused."""
-        root = self.config.datasets.resolve()
-        path = (root / name).resolve()
-        if not _DATASET.match(name) or not path.is_relative_to(root):
+        path = inside(self.config.datasets, name) if _DATASET.match(name) else None
+        if path is None:
             raise UsageError(f"dataset must be a relative path under {self.config.datasets}/, got {name!r}")
         return path
 

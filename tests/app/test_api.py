@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 import urllib.request
 
@@ -153,3 +154,37 @@ def test_real_factory_without_checkpoints_refuses_with_reason(tmp_path):
             assert st["state"] == "failed" and "no tract checkpoint" in st["reason"]
     finally:
         s.close()
+
+
+def test_symlinks_out_of_their_folder_serve_nothing(client, session, tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    secret = outside / "secret.json"
+    secret.write_text(json.dumps({"password": "hunter2"}))
+    recordings, results = session.config.recordings, tmp_path / "results"
+    recordings.mkdir(parents=True, exist_ok=True)
+    results.mkdir()
+    (recordings / "passwd.rrd").symlink_to(secret)
+    (recordings / "inner.rrd").symlink_to(recordings / "passwd.rrd")  # a link to a link out
+    (results / "leak.json").symlink_to(secret)
+    (results / "sub").symlink_to(outside)  # a directory link: rglob walks into it
+    (results / "table1.json").write_text(json.dumps({"table": "real"}))
+    os.utime(results / "table1.json", (1, 1))  # older than the secret: only the check keeps it out
+
+    assert client.get("/api/recordings").json() == []
+    for name in ("passwd.rrd", "inner.rrd"):
+        assert client.get(f"/api/recordings/{name}").status_code == 404
+        assert client.post(f"/api/recordings/{name}/viewer").status_code == 404
+    assert client.app.state.viewer.recording is None
+    assert client.get("/api/results").json() == ["table1.json"]
+    r = client.get("/api/results/latest")
+    assert r.json()["content"] == {"table": "real"} and "hunter2" not in r.text
+
+
+def test_a_symlink_inside_the_folder_is_served(client, session):
+    recordings = session.config.recordings
+    recordings.mkdir(parents=True, exist_ok=True)
+    (recordings / "real.rrd").write_bytes(b"RRF2 and more")
+    (recordings / "alias.rrd").symlink_to("real.rrd")
+    assert {r["name"] for r in client.get("/api/recordings").json()} == {"real.rrd", "alias.rrd"}
+    assert client.get("/api/recordings/alias.rrd").content == b"RRF2 and more"

@@ -16,6 +16,7 @@ from test_review_data import (
     EVAL_VARIANTS,
     SEEDS,
     VARIANT_NAMES,
+    make_eval_run,
     make_review_dirs,
     review_app,
     serve,
@@ -344,3 +345,17 @@ def test_an_unreadable_recording_is_listed_and_explained(tmp_path):
     assert len(broken) == 1
     r = client.get(f"/api/review/trials/{broken[0]['id']}")
     assert "cannot be read" in r.json()["detail"] and LEAK.search(r.text) is None
+
+
+def test_recordings_linked_from_outside_are_not_trials(tmp_path):
+    results, recordings = make_review_dirs(tmp_path / "served")
+    outside = tmp_path / "outside.rrd"
+    outside.write_bytes((recordings / DASHBOARD_FILE).read_bytes())
+    (recordings / "20260101-130000_TF_1.rrd").symlink_to(outside)
+    escape = make_eval_run(results / "escape", variants=("A1",), seeds=(5, 6))
+    rows = pl.read_parquet(escape / "trials.parquet")
+    paths = [str(outside), "../../../outside.rrd"]  # absolute, and up out of the run directory
+    rows.with_columns(recording=pl.Series(paths)).write_parquet(escape / "trials.parquet")
+    client = TestClient(review_app(results, recordings, tmp_path / "reviews.sqlite"))
+    assert len(trials(client)) == N_TRIALS
+    assert {r["trials"] for r in client.get("/api/review/runs").json()} == {0, 1, N_TRIALS - 1}
