@@ -58,6 +58,9 @@ STATIC = Path(__file__).resolve().parent.parent / "web_static"
 RECORDINGS = "recordings"  # the dashboard's run name
 _DASHBOARD_FILE = re.compile(r"^\d{8}-\d{6}_(?P<variant>[A-Za-z0-9]+)_(?P<seed>\d+)(?:-\d+)?\.rrd$")
 _START_EVENT = re.compile(r"friction=(?P<friction>[a-z]+)")
+# what rerun's reader raises on a file it cannot read: truncated, still growing (no tick index before
+# the first batch of ticks is written), killed before its footer, or not an .rrd at all
+UNREADABLE = (RuntimeError, ValueError, OSError)
 
 TrialId = Annotated[str, PathParam(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque trial id")]
 RunId = Annotated[str | None, Query(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque run id")]
@@ -79,6 +82,7 @@ class Trial:
     recording: Path
     automated_success: bool | None
     facts: dict[str, Any]  # what unblinding reveals: the trials.parquet row, or the recording's name facts
+    unreadable: str | None = None  # why the recording cannot be read, when it cannot
 
 
 @dataclass(frozen=True)
@@ -125,7 +129,11 @@ class Catalog:
                 continue
             seen.add(name)
             run_id = self.store.opaque(f"run:{name}")
-            found = self._cached(parquet, lambda p, r=run_id: self._eval_trials(p, r))
+            try:
+                found = self._cached(parquet, lambda p, r=run_id: self._eval_trials(p, r))
+            except (OSError, pl.exceptions.PolarsError) as exc:  # being written, or truncated by a kill
+                log.warning("skipping %s: %s", parquet, exc)
+                continue
             label = str(run_dir.relative_to(self.results)) if run_dir != self.results else name
             runs.append(
                 Run(run_id, label, "eval", run_dir, parquet.stat().st_mtime, tuple(t.id for t in found))
@@ -163,19 +171,25 @@ class Catalog:
         facts: dict[str, Any] = {"recording": path.name}
         if m:
             facts |= {"variant": m["variant"], "seed": int(m["seed"])}
-        friction = "unknown"
+        friction, unreadable = "unknown", None
         try:
             events = read_series(path, "events/run")["text"].explode().to_list()
         except KeyError:  # a recording that has not logged its start event (yet)
             events = []
-        except RuntimeError as exc:  # not (yet) a readable .rrd: listed, and the player says why
+        except UNREADABLE as exc:  # listed as unreadable, with the reason; the player answers 503
             log.warning("%s: %s", path, exc)
-            events = []
+            events, unreadable = [], unreadable_reason(exc, path)
         for text in events:
             if (f := _START_EVENT.search(text or "")) is not None:
                 friction = f["friction"]
                 break
-        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts)
+        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable)
+
+
+def unreadable_reason(exc: Exception, path: Path) -> str:
+    """The reader's message without the file's path or name (they may name the variant)."""
+    text = str(exc).replace(str(path), "the file").replace(path.name, "the file")
+    return f"its recording cannot be read: {text}"
 
 
 # -- recordings: frames and telemetry ------------------------------------------------------------
@@ -282,6 +296,9 @@ class TrialOut(BaseModel):
     friction: str
     reviewed: bool = Field(description="by the requesting reviewer (by anyone if none is given)")
     reviewers: int
+    unreadable: str | None = Field(
+        None, description="why the trial's recording cannot be read (null when it can)"
+    )
 
 
 class ViewOut(BaseModel):
@@ -520,11 +537,15 @@ def review_router(
         return runs, trials, trials[trial_id]
 
     def player(trial: Trial) -> dict[str, View]:
+        if trial.unreadable is not None:
+            raise HTTPException(503, f"trial {trial.id!r}: {trial.unreadable}")
         try:
             views = frames.views(trial.recording)
-        except RuntimeError as exc:  # rerun's reader: a truncated file or not an .rrd at all
-            log.warning("%s: %s", trial.recording, exc)  # not in the reply: the path may name the variant
-            raise HTTPException(503, f"trial {trial.id!r}: its recording cannot be read") from exc
+        except UNREADABLE as exc:
+            log.warning("%s: %s", trial.recording, exc)
+            raise HTTPException(
+                503, f"trial {trial.id!r}: {unreadable_reason(exc, trial.recording)}"
+            ) from exc
         if not views:
             raise HTTPException(404, f"trial {trial.id!r} has no images in its recording")
         return views
@@ -563,6 +584,7 @@ def review_router(
                     friction=trial.friction,
                     reviewed=(reviewer in who) if reviewer is not None else bool(who),
                     reviewers=len(who),
+                    unreadable=trial.unreadable,
                 )
             )
         return out
@@ -608,7 +630,7 @@ def review_router(
         "/api/review/trials/{trial_id}",
         response_model=TrialDetailOut,
         tags=["review"],
-        responses=_errors(404),
+        responses=_errors(404, 503),
     )
     def trial_detail(trial_id: TrialId, reviewer: ReviewerQ = None) -> TrialDetailOut:
         """One trial for the player: its views, timeline, and (once unblinded) what it was."""
@@ -652,13 +674,18 @@ def review_router(
         "/api/review/trials/{trial_id}/telemetry",
         response_model=TelemetryOut,
         tags=["review"],
-        responses=_errors(403, 404),
+        responses=_errors(403, 404, 503),
     )
     def telemetry(trial_id: TrialId, reviewer: ReviewerQ = None) -> TelemetryOut:
         """Raw vs accepted phase, γ, k_t, s_t and the loop's events: withheld while blinded."""
         _, _, trial = lookup(trial_id)
         require_revealed(trial, reviewer)
-        return _telemetry(trial.recording)
+        try:
+            return _telemetry(trial.recording)
+        except UNREADABLE as exc:
+            raise HTTPException(
+                503, f"trial {trial_id!r}: {unreadable_reason(exc, trial.recording)}"
+            ) from exc
 
     @router.post(
         "/api/review/trials/{trial_id}/viewer",

@@ -80,6 +80,7 @@ async function loadList() {
     const b = el("button", { type: "button", textContent: `${t.label} · ${t.run_label} · ${t.friction}` });
     b.dataset.id = t.id;
     if (t.reviewed) b.append(el("span", { className: "done", textContent: " ✓" }));
+    if (t.unreadable) b.append(el("span", { className: "unreadable", textContent: " (unreadable)", title: t.unreadable }));
     b.addEventListener("click", () => openTrial(t.id).catch(showError));
     const li = el("li", {}, b);
     li.classList.toggle("current", state.trial && state.trial.id === t.id);

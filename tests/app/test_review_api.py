@@ -10,6 +10,7 @@ import httpx
 import numpy as np
 import polars as pl
 import pytest
+import rerun as rr
 from fastapi.testclient import TestClient
 from test_review_data import (
     DASHBOARD_FILE,
@@ -359,3 +360,24 @@ def test_recordings_linked_from_outside_are_not_trials(tmp_path):
     client = TestClient(review_app(results, recordings, tmp_path / "reviews.sqlite"))
     assert len(trials(client)) == N_TRIALS
     assert {r["trials"] for r in client.get("/api/review/runs").json()} == {0, 1, N_TRIALS - 1}
+
+
+def test_a_recording_without_ticks_is_listed_as_unreadable(tmp_path):
+    """What a server killed just after a run started leaves: the static styles, no tick index yet."""
+    results, recordings = make_review_dirs(tmp_path)
+    rec = rr.RecordingStream("tract")
+    rec.save(recordings / "20260101-130000_TF_1.rrd")
+    rec.log("world/ee", rr.TransformAxes3D(0.08), static=True)
+    rec.flush()
+    rec.disconnect()
+    client = TestClient(review_app(results, recordings, tmp_path / "reviews.sqlite"))
+    assert client.get("/api/review/runs").status_code == 200
+    listed = trials(client)
+    broken = [t for t in listed if t["unreadable"] is not None]
+    assert len(listed) == N_TRIALS + 1 and len(broken) == 1
+    assert "cannot be read" in broken[0]["unreadable"] and LEAK.search(broken[0]["unreadable"]) is None
+    tid = broken[0]["id"]
+    r = client.get(f"/api/review/trials/{tid}")
+    assert r.status_code == 503 and r.json()["detail"].endswith(broken[0]["unreadable"])
+    assert client.get(f"/api/review/trials/{tid}/annotations", params={"reviewer": "ana"}).json() == []
+    assert submit(client, tid).status_code == 503
