@@ -188,3 +188,16 @@ def test_a_symlink_inside_the_folder_is_served(client, session):
     (recordings / "alias.rrd").symlink_to("real.rrd")
     assert {r["name"] for r in client.get("/api/recordings").json()} == {"real.rrd", "alias.rrd"}
     assert client.get("/api/recordings/alias.rrd").content == b"RRF2 and more"
+
+
+def test_a_half_written_result_is_skipped(client, tmp_path):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "table1.json").write_text(json.dumps({"table": "done"}))
+    os.utime(results / "table1.json", (1, 1))
+    (results / "protocol.json").write_text('{"command": "tract eval", "con')  # being written
+    (results / "scalar.json").write_text("3")  # JSON, but not a result document
+    os.utime(results / "scalar.json", (2, 2))
+    r = client.get("/api/results/latest")
+    assert r.status_code == 200 and r.json()["name"] == "table1.json"
+    assert set(client.get("/api/results").json()) == {"protocol.json", "scalar.json", "table1.json"}

@@ -5,11 +5,16 @@
 - ``summary.parquet``: the same table as numbers;
 - ``wiping.png``: the wiping figure (:mod:`tract_core.eval.figure`);
 - ``protocol.json``: the command line and every criterion the trials were held to.
+
+The tables and ``protocol.json`` are written to a temporary file and renamed into place, so that a
+reader (the dashboard polls ``results/``) sees the old file or the new one, never half of one.
 """
 
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -68,6 +73,17 @@ def trials_frame(rows: list[dict]) -> pl.DataFrame:
     return pl.DataFrame(rows, schema=TRIAL_SCHEMA)
 
 
+def write_atomically(path: Path, write: Callable[[Path], object]) -> Path:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it onto ``path``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")  # matches neither *.json nor *.parquet
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def write_tables(trials: pl.DataFrame, out_dir: Path) -> dict[str, Path]:
     """table.md, summary.parquet and wiping.png from a trials table (any verdict source)."""
     out_dir = Path(out_dir)
@@ -77,8 +93,8 @@ def write_tables(trials: pl.DataFrame, out_dir: Path) -> dict[str, Path]:
         "summary": out_dir / "summary.parquet",
         "figure": out_dir / "wiping.png",
     }
-    paths["table"].write_text(format_table(summary))
-    summary.write_parquet(paths["summary"])
+    write_atomically(paths["table"], lambda tmp: tmp.write_text(format_table(summary)))
+    write_atomically(paths["summary"], summary.write_parquet)
     wiping_figure(trials, out_dir, paths["figure"])
     return paths
 
@@ -87,8 +103,7 @@ def write_outputs(rows: list[dict], out_dir: Path, config: EvalConfig, command: 
     """Everything `tract eval` writes once the trials have run."""
     out_dir = Path(out_dir)
     trials = trials_frame(rows)
-    trials.write_parquet(out_dir / TRIALS)
-    (out_dir / "protocol.json").write_text(
-        json.dumps({"command": command, "config": asdict(config)}, indent=2)
-    )
+    write_atomically(out_dir / TRIALS, trials.write_parquet)
+    protocol = json.dumps({"command": command, "config": asdict(config)}, indent=2)
+    write_atomically(out_dir / "protocol.json", lambda tmp: tmp.write_text(protocol))
     return {"trials": out_dir / TRIALS, **write_tables(trials, out_dir)}
