@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.loops import FRICTIONS, VARIANTS, Catalog, control_loop_factory
+from app.loops import FRICTIONS, VARIANTS, Catalog, control_loop_factory, read_arch
 from app.session import RunConfig, SessionConfig, Speed
 from app.stack import ServeConfig, Stack
 from app.teleop import TeleopAppConfig
@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None:
         if not (args.checkpoint / "config.json").is_file():
             raise UsageError(f"{args.checkpoint} is not a policy checkpoint (no config.json)")
+        read_arch(args.checkpoint)  # a config.json that names no policy is refused here, in one line
         named[args.checkpoint.name] = args.checkpoint
     catalog = Catalog(named=named)
     config = ServeConfig(

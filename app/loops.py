@@ -8,12 +8,11 @@ policy arch is the variant's (A0 -> act, A1 -> act_phase, T_U -> flat, T_P/T_R/T
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.session import Loop, LoopFactory, RunConfig
-from tract_core.errors import UsageError
+from tract_core.errors import UsageError, read_json_object
 from tract_core.runtime import ARCH_FOR_VARIANT
 from tract_core.runtime import VARIANTS as _VARIANTS
 
@@ -38,9 +37,10 @@ class Catalog:
         return found
 
     def arch(self, path: Path) -> str | None:
+        """The checkpoint's policy arch, or None where its config.json does not declare one."""
         try:
-            return json.loads((path / "config.json").read_text())["policy"]["arch"]
-        except (OSError, ValueError, KeyError, TypeError):
+            return read_arch(path)
+        except UsageError:
             return None
 
     def resolve(self, run: RunConfig) -> Path:
@@ -51,7 +51,7 @@ class Catalog:
                 known = ", ".join(sorted(ckpts)) or "none"
                 raise UsageError(f"unknown checkpoint {run.checkpoint!r} (available: {known})")
             path = ckpts[run.checkpoint]
-            want, have = ARCH_FOR_VARIANT[run.variant], self.arch(path)
+            want, have = ARCH_FOR_VARIANT[run.variant], read_arch(path)
             if have != want:
                 raise UsageError(
                     f"checkpoint {run.checkpoint!r} holds a {have} policy, {run.variant} needs {want}"
@@ -62,6 +62,21 @@ class Catalog:
             if self.arch(path) == want:
                 return path
         raise UsageError(f"no {want} checkpoint for {run.variant}: train one or pass --checkpoint")
+
+
+def read_arch(checkpoint: Path) -> str:
+    """The policy arch that ``checkpoint/config.json`` declares, or a UsageError saying what is wrong
+    with that file (read without torch, so that a bad checkpoint answers at once)."""
+    config = checkpoint / "config.json"
+    try:
+        doc = read_json_object(config)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{config} cannot be read: {exc}") from exc
+    policy = doc.get("policy")
+    arch = policy.get("arch") if isinstance(policy, dict) else None
+    if not isinstance(arch, str):
+        raise UsageError(f"{config} declares no policy arch (expected a string at policy.arch)")
+    return arch
 
 
 def control_loop_factory(catalog: Catalog) -> LoopFactory:

@@ -201,3 +201,26 @@ def test_a_half_written_result_is_skipped(client, tmp_path):
     r = client.get("/api/results/latest")
     assert r.status_code == 200 and r.json()["name"] == "table1.json"
     assert set(client.get("/api/results").json()) == {"protocol.json", "scalar.json", "table1.json"}
+
+
+@pytest.mark.parametrize(
+    ("config", "words"),
+    [
+        ("{not json", "config.json is not valid JSON"),
+        ("[1, 2]", "config.json must hold a JSON object"),
+        ('{"policy": {"hidden": 64}}', "config.json declares no policy arch"),
+        (b"\xff\xfe binary", "config.json cannot be read"),
+    ],
+)
+def test_a_broken_checkpoint_config_is_named_with_what_is_wrong(client, tmp_path, config, words):
+    ckpt = tmp_path / "checkpoints" / "broken"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model.safetensors").write_bytes(b"")
+    write = (
+        (ckpt / "config.json").write_bytes if isinstance(config, bytes) else (ckpt / "config.json").write_text
+    )
+    write(config)
+    r = client.post("/api/session/start", json={"checkpoint": "broken"})
+    assert r.status_code == 400 and words in r.json()["detail"] and "None" not in r.json()["detail"]
+    assert str(ckpt) in r.json()["detail"]
+    assert client.get("/api/checkpoints").json() == [{"name": "broken", "arch": None}]

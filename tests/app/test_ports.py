@@ -47,3 +47,14 @@ def test_default_binding_is_loopback_only(stack):
     assert {a.port for a in listening} == ports
     assert all(a.ip == "127.0.0.1" for a in listening)
     assert stack.viser.get_port() == stack.config.viser_port
+
+
+def test_a_checkpoint_whose_config_names_no_policy_is_a_one_line_error(capsys, tmp_path):
+    (tmp_path / "ckpt").mkdir()
+    (tmp_path / "ckpt" / "config.json").write_text('{"format": "tract-policy/1"}')
+    code = main(["serve", "--checkpoint", str(tmp_path / "ckpt"), "--port", str(free_port())])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0
+    assert err.endswith(
+        f"{tmp_path / 'ckpt' / 'config.json'} declares no policy arch (expected a string at policy.arch)"
+    )

@@ -78,3 +78,28 @@ def test_refuses_broken_or_mismatched_checkpoints(tmp_path: Path) -> None:
     (tmp_path / "model.safetensors").unlink()
     with pytest.raises(UsageError, match=r"model\.safetensors is missing"):
         load_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("policy", "words"),
+    [
+        (None, "holds no policy configuration"),
+        ({"arch": "nope"}, "invalid policy configuration: arch must be one of"),
+        (
+            {"arch": "flat", "widht": 3},
+            r"invalid policy configuration: unknown PolicyConfig keys \['widht'\]",
+        ),
+    ],
+)
+def test_an_invalid_config_names_the_file_and_what_is_wrong(tmp_path: Path, policy, words) -> None:
+    cfg = tiny_config("flat")
+    save_checkpoint(tmp_path, build_model(cfg), cfg, {})
+    doc = json.loads((tmp_path / "config.json").read_text())
+    if policy is None:
+        del doc["policy"]
+    else:
+        doc["policy"] = {**doc["policy"], **policy}
+    (tmp_path / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(UsageError, match=words) as err:
+        load_checkpoint(tmp_path)
+    assert str(tmp_path / "config.json") in str(err.value)

@@ -69,7 +69,13 @@ def load_checkpoint(directory: str | Path) -> tuple[TractModel, PolicyConfig, di
     doc = read_json_object(config)
     if doc.get("format") != FORMAT:
         raise UsageError(f"{config}: unknown checkpoint format {doc.get('format')!r}, expected {FORMAT!r}")
-    cfg = PolicyConfig.from_dict(doc["policy"])
+    policy = doc.get("policy")
+    if not isinstance(policy, dict):
+        raise UsageError(f"{config} holds no policy configuration (expected an object at 'policy')")
+    try:
+        cfg = PolicyConfig.from_dict(policy)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"{config}: invalid policy configuration: {exc}") from exc
     _check_safetensors(weights)
     try:
         state = load_file(str(weights))
