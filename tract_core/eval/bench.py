@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from tract_core.backend import LocalBackend
 from tract_core.eval.checkpoints import default_checkpoint_root
 from tract_core.eval.protocol import EvalConfig, trial_specs
 from tract_core.eval.runner import run_trials
@@ -71,7 +72,7 @@ def bench_eval(args: argparse.Namespace) -> dict:
         out = Path(tmp) / "out"
         out.mkdir()
         t0 = time.perf_counter()
-        rows = run_trials(specs, config, root, out, workers=WORKERS, progress=False)
+        rows = run_trials(specs, config, root, out, LocalBackend(WORKERS), progress=False)
         elapsed = time.perf_counter() - t0
     wall = [r["wall_s"] for r in rows]
     sim = [r["duration_s"] for r in rows]

@@ -2,10 +2,12 @@
 
     tract eval --variants A0,A1,TP,TU,TR,TF --trials N --seed S --friction nominal|perturbed|both
                [--scene fixed|randomized] --out DIR [--workers W] [--checkpoints DIR]
-               [--time-limit SECONDS] [--no-record]
+               [--time-limit SECONDS] [--no-record] [--backend local|ray [--address ADDR]]
     tract eval --from-reviews DIR [--reviews recordings/reviews.sqlite]
 
 Trial i of every variant and condition uses seed S + i. docs/evaluation.md has the protocol.
+``--backend ray`` runs each trial as a Ray task (docs/evaluation.md, "Running on a cluster"); the
+rows are the same on every backend. Ctrl-C writes the outputs of the trials that finished.
 ``--from-reviews`` recomputes Table I of an earlier run from the review page's verdicts
 (docs/review.md), falling back to the automated reviewer where no human reviewed, and writes
 ``table_reviewed.md`` beside it.
@@ -19,6 +21,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from tract_core import backend
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import default_checkpoint_root
 from tract_core.eval.outputs import TRIALS, write_outputs
@@ -30,7 +33,7 @@ from tract_core.eval.protocol import (
     parse_variants,
     trial_specs,
 )
-from tract_core.eval.runner import check_checkpoints, run_trials
+from tract_core.eval.runner import SweepInterrupted, check_checkpoints, discard_unfinished, run_trials
 from tract_core.world import parse_scene
 
 
@@ -49,7 +52,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--friction", default="nominal", help="nominal, perturbed or both (default nominal)")
     parser.add_argument("--scene", default="fixed", help="fixed or randomized holder pose (default fixed)")
     parser.add_argument("--out", type=Path, help="output directory (new or empty)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    backend.add_arguments(parser, "trials")
+    parser.add_argument(
+        "--gpus-per-trial", type=float, default=0.0, help="GPUs each Ray task declares (default 0: CPU)"
+    )
     parser.add_argument(
         "--checkpoints",
         type=Path,
@@ -89,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.time_limit <= 0:
         raise UsageError(f"--time-limit must be positive, got {args.time_limit}")
+    where = backend.from_args(args, num_gpus=args.gpus_per_trial)
     root = args.checkpoints or default_checkpoint_root()
     check_checkpoints(root, variants)
     out: Path = args.out
@@ -96,8 +103,15 @@ def run(args: argparse.Namespace) -> int:
         raise FileExistsError(f"{out} exists and is not an empty directory")
     out.mkdir(parents=True, exist_ok=True)
     config = replace(EvalConfig(), time_limit_s=args.time_limit, record=not args.no_record)
-    rows = run_trials(specs, config, root, out, workers=args.workers, progress=not args.no_progress)
     command = shlex.join(["tract", *sys.argv[1:]])
+    try:
+        rows = run_trials(specs, config, root, out, where, progress=not args.no_progress)
+    except SweepInterrupted as stop:
+        discard_unfinished(out, stop.rows)
+        if stop.rows:
+            write_outputs(stop.rows, out, config, command)
+        print(f"interrupted: wrote the outputs of the {len(stop.rows)} of {len(specs)} trials that finished")
+        raise
     paths = write_outputs(rows, out, config, command)
     print(paths["table"].read_text())
     print(

@@ -1,50 +1,85 @@
-"""Run many trials, in this process or in spawned worker processes, with a progress bar.
+"""Run many trials on a backend (:mod:`tract_core.backend`) with one progress bar.
 
-Each worker owns one :class:`TrialWorker`: its own environments, one per policy camera size and
-set of views (MuJoCo and its GL context cannot cross processes), and each checkpoint loaded once,
-on first use, then reused for every trial of every variant that runs it (T_P, T_R and T_F share
-one). Torch runs one intra-op thread per worker, so W workers use W cores. Rows come back in the
-order of the specs, whatever finishes first.
+Each worker process owns one :class:`TrialWorker`: its own environments, one per policy camera
+size and set of views (MuJoCo and its GL context cannot cross processes), and each checkpoint
+loaded once, on first use, then reused for every trial of every variant that runs it (T_P, T_R
+and T_F share one). Torch runs one intra-op thread per worker, so W workers use W cores. Rows come
+back in the order of the specs, whatever finishes first.
+
+A worker writes a trial's recording and boards into the output directory where it sees the
+driver's (a marker file the driver leaves there says so); elsewhere it writes them into a scratch
+directory and returns their bytes, which the driver writes.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import secrets
+import shutil
+import tempfile
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
+from tract_core.backend import Backend, LocalBackend, Shipped, local_path
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import LoadedPolicy, checkpoint_dir, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
-from tract_core.eval.trial import run_trial
+from tract_core.eval.trial import BOARDS, RECORDINGS, run_trial
 from tract_core.runtime import ARCH_FOR_VARIANT
 from tract_core.sim.env import EnvConfig, WipeEnv
 
 PolicyLoader = Callable[[Path], LoadedPolicy]
+MARKER = ".tract-sweep"  # in the output directory while a sweep runs; holds the sweep's token
+
+
+@dataclass
+class TrialResult:
+    row: dict  # the trial's trials.parquet row
+    files: dict[str, bytes] = field(default_factory=dict)  # output-relative path -> bytes, if not written
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: the rows of the trials that finished, in spec order."""
+
+    def __init__(self, rows: list[dict]) -> None:
+        super().__init__(f"{len(rows)} trials finished")
+        self.rows = rows
 
 
 class TrialWorker:
-    """Environments and policies of one process; :meth:`run` plays one trial."""
+    """Environments and policies of one process; :meth:`run` plays one trial.
+
+    ``token`` None: this process writes into ``out_dir``. Otherwise it does so only if ``out_dir``
+    holds the driver's :data:`MARKER` with that token."""
 
     def __init__(
-        self, config: EvalConfig, checkpoint_root: Path, out_dir: Path, loader: PolicyLoader = load_policy
+        self,
+        config: EvalConfig,
+        checkpoint_root: Path | Shipped,
+        out_dir: Path,
+        loader: PolicyLoader = load_policy,
+        token: str | None = None,
     ) -> None:
-        self.config, self.root, self.out_dir, self.loader = (
+        self.config, self.root, self.out_dir, self.loader, self.token = (
             config,
-            Path(checkpoint_root),
+            checkpoint_root,
             Path(out_dir),
             loader,
+            token,
         )
+        self._local_root: Path | None = None
+        self._write_dir: Path | None = None
         self._policies: dict[str, LoadedPolicy] = {}
         self._envs: dict[tuple[int, tuple[str, ...]], WipeEnv] = {}
 
     def policy(self, variant: str) -> LoadedPolicy:
         arch = ARCH_FOR_VARIANT[variant]
         if arch not in self._policies:
-            self._policies[arch] = self.loader(checkpoint_dir(self.root, variant))
+            if self._local_root is None:
+                self._local_root = local_path(self.root)
+            self._policies[arch] = self.loader(checkpoint_dir(self._local_root, variant))
         return self._policies[arch]
 
     def env(self, loaded: LoadedPolicy) -> WipeEnv:
@@ -56,28 +91,34 @@ class TrialWorker:
             self._envs[key] = WipeEnv(loaded.env_config(time_limit=limit))
         return self._envs[key]
 
-    def run(self, spec: TrialSpec) -> dict:
+    def write_dir(self) -> Path:
+        if self._write_dir is None:
+            marker = self.out_dir / MARKER
+            shared = self.token is None or (marker.is_file() and marker.read_text() == self.token)
+            self._write_dir = self.out_dir if shared else Path(tempfile.mkdtemp(prefix="tract-trial-"))
+        return self._write_dir
+
+    def run(self, spec: TrialSpec) -> TrialResult:
         loaded = self.policy(spec.variant)
         loop = loaded.loop(self.env(loaded), spec.variant)
-        return run_trial(loop, spec, self.config, self.out_dir, checkpoint=str(loaded.path))
+        out = self.write_dir()
+        driver_root = self.root.path if isinstance(self.root, Shipped) else self.root
+        checkpoint = str(checkpoint_dir(driver_root, spec.variant))  # the driver's path, wherever it loaded
+        row = run_trial(loop, spec, self.config, out, checkpoint=checkpoint)
+        if out == self.out_dir:
+            return TrialResult(row)
+        rels = [row[k] for k in ("recording", "board_start", "board_end") if row[k] is not None]
+        files = {rel: (out / rel).read_bytes() for rel in rels}
+        for rel in rels:
+            (out / rel).unlink()
+        return TrialResult(row, files)
+
+    __call__ = run  # the backend's job
 
     def close(self) -> None:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
-
-
-_WORKER: TrialWorker | None = None
-
-
-def _init_worker(config: EvalConfig, root: Path, out_dir: Path, loader: PolicyLoader) -> None:
-    global _WORKER
-    _WORKER = TrialWorker(config, root, out_dir, loader)
-
-
-def _run_in_worker(spec: TrialSpec) -> dict:
-    assert _WORKER is not None, "worker not initialised"
-    return _WORKER.run(spec)
 
 
 def check_checkpoints(root: Path, variants: list[str]) -> None:
@@ -87,42 +128,51 @@ def check_checkpoints(root: Path, variants: list[str]) -> None:
         raise UsageError(f"missing checkpoint directories: {', '.join(missing)} (see `tract train --out`)")
 
 
+def discard_unfinished(out_dir: Path, rows: list[dict]) -> None:
+    """Remove recordings and boards that no finished row names (trials cut off by Ctrl-C)."""
+    kept = {row[k] for row in rows for k in ("recording", "board_start", "board_end")}
+    for sub in (RECORDINGS, BOARDS):
+        for f in (out_dir / sub).glob("*") if (out_dir / sub).is_dir() else ():
+            if str(f.relative_to(out_dir)) not in kept:
+                shutil.rmtree(f) if f.is_dir() else f.unlink()
+
+
 def run_trials(
     specs: list[TrialSpec],
     config: EvalConfig,
     checkpoint_root: Path,
     out_dir: Path,
-    workers: int = 1,
+    backend: Backend | None = None,
     progress: bool = True,
     loader: PolicyLoader = load_policy,
 ) -> list[dict]:
-    """Every spec's trials.parquet row, in spec order. ``loader`` must be picklable when workers > 1."""
-    if workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}")
+    """Every spec's trials.parquet row, in spec order (default backend: this process).
+    ``loader`` must be picklable on any other backend. Ctrl-C raises :class:`SweepInterrupted`."""
+    backend = backend or LocalBackend()
+    out_dir = Path(out_dir)
+    token = None if isinstance(backend, LocalBackend) else secrets.token_hex(16)
+    if token is not None:
+        (out_dir / MARKER).write_text(token)
+    worker = TrialWorker(config, backend.ship(checkpoint_root), out_dir, loader, token)
     rows: dict[int, dict] = {}
+    retries = 0
     bar = tqdm(total=len(specs), desc="trials", unit="trial", disable=not progress)
-
-    def done(i: int, row: dict) -> None:
-        rows[i] = row
-        bar.update()
-        ok = sum(r["success"] for r in rows.values())
-        bar.set_postfix_str(f"{row['trial_id']}: {row['end_reason']}; success {ok}/{len(rows)}")
-
     try:
-        if workers == 1 or len(specs) == 1:
-            worker = TrialWorker(config, checkpoint_root, out_dir, loader)
-            try:
-                for i, spec in enumerate(specs):
-                    done(i, worker.run(spec))
-            finally:
-                worker.close()
-        else:
-            ctx = mp.get_context("spawn")
-            args = (config, checkpoint_root, out_dir, loader)
-            with ProcessPoolExecutor(min(workers, len(specs)), ctx, _init_worker, args) as pool:
-                futures = {pool.submit(_run_in_worker, s): i for i, s in enumerate(specs)}
-                for fut in as_completed(futures):
-                    done(futures[fut], fut.result())
+        for done in backend.run(worker, specs):
+            result: TrialResult = done.value
+            for rel, data in result.files.items():
+                (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+                (out_dir / rel).write_bytes(data)
+            row = rows[done.index] = result.row
+            retries += done.attempts - 1
+            ok = sum(r["success"] for r in rows.values())
+            again = f"; retried {retries}" if retries else ""
+            bar.update()
+            bar.set_postfix_str(f"{row['trial_id']}: {row['end_reason']}; success {ok}/{len(rows)}{again}")
+    except KeyboardInterrupt as exc:
+        raise SweepInterrupted([rows[i] for i in sorted(rows)]) from exc
     finally:
         bar.close()
+        if token is not None:
+            (out_dir / MARKER).unlink(missing_ok=True)
     return [rows[i] for i in range(len(specs))]
