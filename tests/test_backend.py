@@ -28,11 +28,14 @@ def test_a_shipped_directory_is_read_in_place_where_shared_and_unpacked_elsewher
     src = tmp_path / "ckpt" / "tract"
     src.mkdir(parents=True)
     (src / "model.safetensors").write_bytes(b"\x00weights")
-    shipped = Shipped.of(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "act").mkdir()
+    (tmp_path / "ckpt" / "act" / "model.safetensors").write_bytes(b"")  # not asked for: not shipped
+    shipped = Shipped.of(tmp_path / "ckpt", ["tract"])
     assert shipped.local() == tmp_path / "ckpt"  # same files, sizes and times: shared storage
     elsewhere = replace(shipped, path=tmp_path / "not-on-this-worker")
     copy = elsewhere.local()
     assert copy != elsewhere.path and (copy / "tract" / "model.safetensors").read_bytes() == b"\x00weights"
+    assert [p.name for p in copy.iterdir()] == ["tract"]
     (src / "model.safetensors").write_bytes(b"\x00retrained")  # the path exists but holds other files
     assert shipped.local() != shipped.path
 

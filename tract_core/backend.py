@@ -20,9 +20,11 @@ came with the job (:class:`Shipped`).
 from __future__ import annotations
 
 import argparse
+import atexit
 import hashlib
 import io
 import multiprocessing as mp
+import shutil
 import tarfile
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -51,7 +53,7 @@ class Backend(Protocol):
 
     def run(self, job: Job, items: Sequence[Any]) -> Iterator[Done]: ...
 
-    def ship(self, path: Path) -> Path | Shipped: ...
+    def ship(self, path: Path, only: Sequence[str] = ()) -> Path | Shipped: ...
 
 
 def in_order(done: Iterator[Done[R]]) -> Iterator[R]:
@@ -68,10 +70,12 @@ def in_order(done: Iterator[Done[R]]) -> Iterator[R]:
 # --- directories the job reads ---------------------------------------------------------------
 
 
-def fingerprint(path: Path) -> str:
-    """Names, sizes and modification times of every file under ``path``: equal on shared storage."""
+def fingerprint(path: Path, only: Sequence[str] = ()) -> str:
+    """Names, sizes and modification times of every file under ``path`` (or its entries ``only``):
+    equal on shared storage."""
     h = hashlib.sha256()
-    for f in sorted(p for p in Path(path).rglob("*") if p.is_file()):
+    tops = [Path(path) / name for name in only] or [Path(path)]
+    for f in sorted(p for top in tops for p in top.rglob("*") if p.is_file()):
         st = f.stat()
         h.update(f"{f.relative_to(path)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     return h.hexdigest()
@@ -83,23 +87,32 @@ class Shipped:
     same files (shared storage), else its files, carried in the job, unpacked once per process."""
 
     path: Path  # on the driver
-    digest: str  # :func:`fingerprint` of ``path`` on the driver
-    archive: bytes = field(repr=False)  # tar of ``path``
+    only: tuple[str, ...]  # the entries of ``path`` the job reads (empty: all of it)
+    digest: str  # :func:`fingerprint` of them on the driver
+    archive: bytes = field(repr=False)  # tar of them
 
     @classmethod
-    def of(cls, path: Path) -> Shipped:
+    def of(cls, path: Path, only: Sequence[str] = ()) -> Shipped:
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w") as tar:
-            tar.add(path, arcname=".")
-        return cls(Path(path), fingerprint(path), buf.getvalue())
+            for name in only or ["."]:
+                tar.add(Path(path) / name, arcname=name)
+        return cls(Path(path), tuple(only), fingerprint(path, only), buf.getvalue())
 
     def local(self) -> Path:
-        if self.path.is_dir() and fingerprint(self.path) == self.digest:
+        if self.path.is_dir() and fingerprint(self.path, self.only) == self.digest:
             return self.path
-        copy = Path(tempfile.mkdtemp(prefix="tract-shipped-"))
+        copy = scratch_dir("tract-shipped-")
         with tarfile.open(fileobj=io.BytesIO(self.archive)) as tar:
             tar.extractall(copy, filter="data")
         return copy
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A new directory of this process, removed when it exits."""
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
 
 
 def local_path(path: Path | Shipped) -> Path:
@@ -129,7 +142,7 @@ class LocalBackend:
     workers: int = 1
     name: str = "local"
 
-    def ship(self, path: Path) -> Path:
+    def ship(self, path: Path, only: Sequence[str] = ()) -> Path:
         return Path(path)  # every worker is on this machine
 
     def run(self, job: Job, items: Sequence[Any]) -> Iterator[Done]:
@@ -193,8 +206,8 @@ class RayBackend:
     max_retries: int = 3  # re-runs of a task whose worker process or node died
     name: str = "ray"
 
-    def ship(self, path: Path) -> Shipped:
-        return Shipped.of(path)
+    def ship(self, path: Path, only: Sequence[str] = ()) -> Shipped:
+        return Shipped.of(path, only)
 
     def run(self, job: Job, items: Sequence[Any]) -> Iterator[Done]:
         ray = import_ray()

@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import secrets
 import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
-from tract_core.backend import Backend, LocalBackend, Shipped, local_path
+from tract_core.backend import Backend, LocalBackend, Shipped, local_path, scratch_dir
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import LoadedPolicy, checkpoint_dir, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
@@ -95,7 +94,7 @@ class TrialWorker:
         if self._write_dir is None:
             marker = self.out_dir / MARKER
             shared = self.token is None or (marker.is_file() and marker.read_text() == self.token)
-            self._write_dir = self.out_dir if shared else Path(tempfile.mkdtemp(prefix="tract-trial-"))
+            self._write_dir = self.out_dir if shared else scratch_dir("tract-trial-")
         return self._write_dir
 
     def run(self, spec: TrialSpec) -> TrialResult:
@@ -153,7 +152,8 @@ def run_trials(
     token = None if isinstance(backend, LocalBackend) else secrets.token_hex(16)
     if token is not None:
         (out_dir / MARKER).write_text(token)
-    worker = TrialWorker(config, backend.ship(checkpoint_root), out_dir, loader, token)
+    archs = sorted({ARCH_FOR_VARIANT[s.variant] for s in specs})  # ship only the checkpoints it runs
+    worker = TrialWorker(config, backend.ship(checkpoint_root, archs), out_dir, loader, token)
     rows: dict[int, dict] = {}
     retries = 0
     bar = tqdm(total=len(specs), desc="trials", unit="trial", disable=not progress)
