@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import operator
+import sys
 from dataclasses import replace
 
 import pytest
@@ -44,3 +45,9 @@ def test_address_without_ray_backend_is_a_usage_error():
     args = argparse.Namespace(backend="local", address="auto", workers=1)
     with pytest.raises(UsageError, match="--address needs --backend ray"):
         backend.from_args(args)
+
+
+def test_ray_backend_without_ray_installed_is_a_usage_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` meets without the extra
+    with pytest.raises(UsageError, match=r"pip install 'tract\[ray\]'"):
+        backend.from_args(argparse.Namespace(backend="ray", address=None, workers=1))
