@@ -14,14 +14,14 @@ import json
 import math
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -277,9 +277,16 @@ def create_app(
             raise HTTPException(404, f"no recording named {name!r}")
         return path
 
-    @app.get("/api/recordings/{name}", tags=["recordings"], response_class=FileResponse)
-    def download(name: str) -> FileResponse:
-        return FileResponse(recording(name), media_type="application/octet-stream", filename=name)
+    @app.get(
+        "/api/recordings/{name}",
+        tags=["recordings"],
+        response_class=StreamingResponse,
+        responses={200: {"content": {"application/octet-stream": {}}}},
+    )
+    def download(name: str) -> StreamingResponse:
+        """The recording as it is now: a live run's file is sent up to its size at the request (rerun
+        reads such a prefix as a truncated recording, ignoring an incomplete last message)."""
+        return snapshot(recording(name), name)
 
     @app.post("/api/recordings/{name}/viewer", response_model=ViewerOut, tags=["recordings"])
     def open_viewer(name: str) -> ViewerOut:
@@ -312,6 +319,23 @@ def create_app(
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     return app
+
+
+def snapshot(path: Path, filename: str, chunk: int = 1 << 18) -> StreamingResponse:
+    """The file's first bytes up to its size now, with that Content-Length: a file that grows while
+    it is sent (a live recording) would otherwise send more than it declared."""
+    f = path.open("rb")
+    size = os.fstat(f.fileno()).st_size
+
+    def chunks() -> Iterator[bytes]:  # a sync generator: starlette reads it in a worker thread
+        with f:
+            left = size
+            while left > 0 and (data := f.read(min(chunk, left))):
+                left -= len(data)
+                yield data
+
+    headers = {"Content-Length": str(size), "Content-Disposition": f'attachment; filename="{filename}"'}
+    return StreamingResponse(chunks(), media_type="application/octet-stream", headers=headers)
 
 
 def _served(folder: Path, names: Iterable[str]) -> dict[str, os.stat_result]:

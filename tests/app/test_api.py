@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 import urllib.request
 
+import httpx
 import psutil
 import pytest
 from fastapi.testclient import TestClient
+from test_review_data import serve
 
 from app.loops import Catalog, control_loop_factory
 from app.server import create_app
@@ -224,3 +227,35 @@ def test_a_broken_checkpoint_config_is_named_with_what_is_wrong(client, tmp_path
     assert r.status_code == 400 and words in r.json()["detail"] and "None" not in r.json()["detail"]
     assert str(ckpt) in r.json()["detail"]
     assert client.get("/api/checkpoints").json() == [{"name": "broken", "arch": None}]
+
+
+def test_a_growing_recording_downloads_as_a_consistent_prefix(client, session):
+    """A live run's .rrd grows while it is sent: each download is the file as it was at the request."""
+    recordings = session.config.recordings
+    recordings.mkdir(parents=True, exist_ok=True)
+    path = recordings / "live.rrd"
+    path.write_bytes(b"RRF2" + bytes(2 << 20))
+    stop = threading.Event()
+
+    def grow() -> None:  # 16 KiB per millisecond, at most 16 MiB in all
+        with path.open("ab") as f:
+            for _ in range(1024):
+                if stop.wait(0.001):
+                    return
+                f.write(bytes(range(256)) * 64)
+                f.flush()
+
+    writer = threading.Thread(target=grow)
+    with serve(client.app) as base, httpx.Client(base_url=base, timeout=10) as http:
+        writer.start()
+        try:
+            bodies = []
+            for _ in range(2):
+                r = http.get("/api/recordings/live.rrd")
+                assert r.status_code == 200 and int(r.headers["content-length"]) == len(r.content)
+                bodies.append(r.content)
+        finally:
+            stop.set()
+            writer.join()
+    final = path.read_bytes()
+    assert all(len(b) >= 2 << 20 and final.startswith(b) for b in bodies)
