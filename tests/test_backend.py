@@ -10,13 +10,20 @@ from dataclasses import replace
 import pytest
 
 from tract_core import backend
-from tract_core.backend import Done, LocalBackend, Shipped, in_order
+from tract_core.backend import Done, LocalBackend, Shipped, in_order, track
 from tract_core.errors import UsageError
 
 
 def test_in_order_releases_each_value_once_its_predecessors_arrived():
     done = (Done(i, f"v{i}") for i in (2, 0, 3, 1))
     assert list(in_order(done)) == ["v0", "v1", "v2", "v3"]
+
+
+def test_the_progress_bar_notes_the_latest_item_and_counts_re_run_tasks(capsys):
+    done = [Done(0, "a"), Done(1, "b", attempts=3)]
+    assert list(track(iter(done), 2, "trials", "trial", describe=str.upper)) == done
+    final = capsys.readouterr().err.split("\r")[-1]
+    assert "2/2" in final and "B; retried 2" in final
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -28,6 +28,7 @@ from tract_core.eval.bench import untrained_checkpoints
 
 pytestmark = [
     pytest.mark.slow,
+    pytest.mark.timeout(1800),  # the cluster's start counts towards the first test
     pytest.mark.skipif(
         os.geteuid() != 0 or not (shutil.which("unshare") and shutil.which("nsenter")),
         reason="a network namespace needs root, unshare and nsenter",
@@ -60,8 +61,13 @@ class Cluster:
             **os.environ,
             "RAY_AUTH_TOKEN_PATH": str(token),
             "RAY_USAGE_STATS_ENABLED": "0",
+            # On a loaded machine a raylet stops waiting for its agents to start (15 s by default) and aborts.
+            "RAY_agent_register_timeout_ms": "300000",
             "PATH": f"{BIN}:{os.environ['PATH']}",
         }
+        self.nodes: list[str] = []
+
+    def start(self) -> None:
         common = ["--num-cpus=1", "--block", f"--temp-dir={self.ray_tmp}", "--disable-usage-stats"]
         self.head = self.popen(
             ["ray", "start", "--head", f"--port={PORT}", "--include-dashboard=false", *common]
@@ -76,28 +82,34 @@ class Cluster:
         kw.setdefault("stderr", subprocess.DEVNULL)
         return subprocess.Popen([*ns, *cmd], env=self.env, **kw)
 
-    def run(self, cmd: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
+    def run(self, cmd: list[str], timeout: float = 900) -> subprocess.CompletedProcess:
         proc = self.popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        out, err = proc.communicate(timeout=timeout)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        finally:
+            proc.kill()  # a no-op once it has exited
         return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
-    def wait_nodes(self, n: int, timeout: float = 180) -> list[dict]:
-        """The alive nodes' addresses, once ``n`` nodes are alive."""
+    def wait_nodes(self, n: int, timeout: float = 900) -> list[str]:
+        """The alive nodes' addresses, once ``n`` nodes are alive (a loaded machine starts Ray slowly)."""
         probe = (
             f"import json, ray; ray.init(address={ADDRESS!r}, log_to_driver=False); "
             "print(json.dumps([n['NodeManagerAddress'] for n in ray.nodes() if n['Alive']]))"
         )
         deadline = time.monotonic() + timeout
-        while True:
-            r = self.run([sys.executable, "-c", probe], timeout=timeout)
+        nodes: list[str] = []
+        while len(nodes) < n and time.monotonic() < deadline:
+            try:
+                r = self.run([sys.executable, "-c", probe], timeout=120)
+            except subprocess.TimeoutExpired:  # ray.init waits on a head that is not up yet
+                continue
             nodes = json.loads(r.stdout.splitlines()[-1]) if r.returncode == 0 and r.stdout else []
-            if len(nodes) >= n or time.monotonic() > deadline:
-                return nodes
-            time.sleep(1)
+        return nodes
 
-    def tasks_on_worker_node(self) -> list[psutil.Process]:
+    def running_tasks(self, *nodes: subprocess.Popen) -> list[psutil.Process]:
+        """The processes running one of our tasks on ``nodes`` (default: both)."""
         found = []
-        for p in psutil.Process(self.worker.pid).children(recursive=True):
+        for p in [c for n in nodes or (self.head, self.worker) for c in psutil.Process(n.pid).children(True)]:
             try:
                 if p.cmdline()[:1] and p.cmdline()[0].startswith(TASK_TITLE):
                     found.append(p)
@@ -129,6 +141,7 @@ def cluster(tmp_path_factory):
     pytest.importorskip("ray", reason="Ray is the optional extra tract[ray]")
     c = Cluster(tmp_path_factory.mktemp("ray"))
     try:
+        c.start()
         yield c
     finally:
         c.close()
@@ -156,14 +169,14 @@ def test_eval_survives_a_killed_worker_and_matches_the_local_pool(cluster, tmp_p
         text=True,
     )
     killed = None
-    deadline = time.monotonic() + 300
+    deadline = time.monotonic() + 900
     while killed is None and sweep.poll() is None and time.monotonic() < deadline:
-        tasks = cluster.tasks_on_worker_node()
+        tasks = cluster.running_tasks(cluster.worker)
         if tasks:
             killed = tasks[0].pid
             os.kill(killed, signal.SIGKILL)
         time.sleep(0.05)
-    _, stderr = sweep.communicate(timeout=600)
+    _, stderr = sweep.communicate(timeout=1200)
     assert killed is not None, "no trial ran on the worker node"
     assert sweep.returncode == 0, stderr
     assert "retried 1" in stderr  # the progress bar counts the re-run trial
@@ -192,3 +205,27 @@ def test_demos_on_ray_equal_the_local_pool_and_only_the_driver_writes(cluster, t
     assert a.episodes.equals(b.episodes)
     frames = "data/chunk-000/file-000.parquet"
     assert pl.read_parquet(tmp_path / "local" / frames).equals(pl.read_parquet(tmp_path / "ray" / frames))
+
+
+def test_ctrl_c_cancels_the_outstanding_trials_and_writes_the_finished_ones(cluster, tmp_path):
+    root = untrained_checkpoints(tmp_path / "ckpt", ("tract",), seed=0)
+    out = tmp_path / "ray"
+    ray_args = ["--out", str(out), "--backend", "ray", "--address", ADDRESS]
+    sweep = cluster.popen(
+        _tract(*EVAL, "--checkpoints", str(root), *ray_args), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    bar = b""
+    while b" 1/4 " not in bar and sweep.poll() is None:  # the bar counts a trial once its row is in
+        bar += os.read(sweep.stderr.fileno(), 4096)
+    sweep.send_signal(signal.SIGINT)
+    stdout, _ = sweep.communicate(timeout=600)
+    assert sweep.returncode == 130
+    assert b"interrupted: wrote the outputs of the" in stdout
+    trials = pl.read_parquet(out / "trials.parquet")
+    assert 1 <= trials.height < 4 and trials["trial_id"].n_unique() == trials.height
+    named = set(trials.select("recording", "board_start", "board_end").unpivot()["value"])
+    assert {str(p.relative_to(out)) for d in ("recordings", "boards") for p in (out / d).iterdir()} == named
+    deadline = time.monotonic() + 60
+    while cluster.running_tasks() and time.monotonic() < deadline:  # cancelled, not left running
+        time.sleep(0.5)
+    assert not cluster.running_tasks()

@@ -12,6 +12,7 @@ each call runs, and hands back :class:`Done` results as the calls finish, in any
   not retried, it fails the sweep. Ray is an optional extra (``pip install tract[ray]``).
 
 Stopping the iteration early (Ctrl-C, an error) cancels every task that has not finished.
+:func:`track` shows the one progress bar, :func:`in_order` releases results in item order.
 Directories the job reads go through :meth:`LocalBackend.ship` / :meth:`RayBackend.ship`: a
 worker reads the driver's path where it sees the same files there, else an unpacked copy that
 came with the job (:class:`Shipped`).
@@ -33,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
+from tqdm import tqdm
+
 from tract_core.errors import UsageError
 
 T = TypeVar("T")
@@ -49,11 +52,29 @@ class Done(Generic[R]):
 
 
 class Backend(Protocol):
-    name: str
-
     def run(self, job: Job, items: Sequence[Any]) -> Iterator[Done]: ...
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Path | Shipped: ...
+
+
+def track(
+    done: Iterator[Done[R]],
+    total: int,
+    desc: str,
+    unit: str,
+    enabled: bool = True,
+    describe: Callable[[R], str] | None = None,
+) -> Iterator[Done[R]]:
+    """``done`` through one progress bar: items finished of ``total``, ``describe``'s note on the
+    latest, and how many tasks were re-run after their worker died."""
+    retries = 0
+    with tqdm(total=total, desc=desc, unit=unit, disable=not enabled) as bar:
+        for d in done:
+            retries += d.attempts - 1
+            notes = ([describe(d.value)] if describe else []) + ([f"retried {retries}"] if retries else [])
+            bar.update()
+            bar.set_postfix_str("; ".join(notes))
+            yield d
 
 
 def in_order(done: Iterator[Done[R]]) -> Iterator[R]:
@@ -84,7 +105,7 @@ def fingerprint(path: Path, only: Sequence[str] = ()) -> str:
 @dataclass(frozen=True)
 class Shipped:
     """A driver directory as a worker reaches it: the driver's own path where the worker sees the
-    same files (shared storage), else its files, carried in the job, unpacked once per process."""
+    same files (shared storage), else its files, carried in the job and unpacked by :meth:`local`."""
 
     path: Path  # on the driver
     only: tuple[str, ...]  # the entries of ``path`` the job reads (empty: all of it)
@@ -140,7 +161,6 @@ class LocalBackend:
     """``workers`` spawned processes (MuJoCo's GL context cannot be forked); 1 runs in this process."""
 
     workers: int = 1
-    name: str = "local"
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Path:
         return Path(path)  # every worker is on this machine
@@ -187,6 +207,7 @@ def _ray_call(box: list, item: Any) -> tuple[Any, int]:
 
 
 def import_ray() -> Any:
+    """The ``ray`` module, or a UsageError naming the extra that installs it."""
     try:
         import ray
     except ImportError as exc:
@@ -204,7 +225,6 @@ class RayBackend:
     num_cpus: float = 1.0  # per task: a trial or episode runs one simulation and one torch thread
     num_gpus: float = 0.0  # per task: a policy sees a GPU only if its task declares one
     max_retries: int = 3  # re-runs of a task whose worker process or node died
-    name: str = "ray"
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Shipped:
         return Shipped.of(path, only)
@@ -262,11 +282,13 @@ def add_arguments(parser: argparse.ArgumentParser, what: str) -> None:
 
 
 def from_args(args: argparse.Namespace, num_gpus: float = 0.0) -> LocalBackend | RayBackend:
+    """The backend :func:`add_arguments`' options name; ``num_gpus`` per task (Ray only)."""
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.backend == "local":
-        if args.address is not None:
-            raise UsageError("--address needs --backend ray")
+        for flag, given in (("--address", args.address is not None), ("--gpus-per-trial", num_gpus > 0)):
+            if given:
+                raise UsageError(f"{flag} needs --backend ray")
         return LocalBackend(args.workers)
     import_ray()
     return RayBackend(args.address, local_cpus=args.workers, num_gpus=num_gpus)

@@ -17,10 +17,8 @@ from collections.abc import Iterator
 from functools import partial
 from pathlib import Path
 
-from tqdm import tqdm
-
 from tract_core import backend
-from tract_core.backend import Backend, in_order
+from tract_core.backend import Backend, in_order, track
 from tract_core.data.episode import Episode
 from tract_core.data.lerobot import LeRobotWriter, rework_count
 from tract_core.errors import UsageError
@@ -61,7 +59,7 @@ def _episodes(
     from tract_core.sim.expert import run_expert_episode
 
     job = partial(run_expert_episode, friction=friction, image_size=image_size, scene=scene)
-    yield from in_order(where.run(job, seeds))
+    yield from in_order(track(where.run(job, seeds), len(seeds), "demos", "ep"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     metas, frames, reworks = [], 0, 0
     episodes = _episodes(seeds, args.friction, args.scene, args.image_size, where)
-    for ep in tqdm(episodes, total=len(seeds), unit="ep", desc="demos"):
+    for ep in episodes:
         writer.append(ep)
         metas.append(ep.meta)
         frames += len(ep)

@@ -19,9 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
-from tract_core.backend import Backend, LocalBackend, Shipped, local_path, scratch_dir
+from tract_core.backend import Backend, LocalBackend, Shipped, local_path, scratch_dir, track
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import LoadedPolicy, checkpoint_dir, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
@@ -155,24 +153,24 @@ def run_trials(
     archs = sorted({ARCH_FOR_VARIANT[s.variant] for s in specs})  # ship only the checkpoints it runs
     worker = TrialWorker(config, backend.ship(checkpoint_root, archs), out_dir, loader, token)
     rows: dict[int, dict] = {}
-    retries = 0
-    bar = tqdm(total=len(specs), desc="trials", unit="trial", disable=not progress)
+    tally = {"done": 0, "ok": 0}
+
+    def describe(result: TrialResult) -> str:
+        tally["done"] += 1
+        tally["ok"] += bool(result.row["success"])
+        row = result.row
+        return f"{row['trial_id']}: {row['end_reason']}; success {tally['ok']}/{tally['done']}"
+
     try:
-        for done in backend.run(worker, specs):
+        for done in track(backend.run(worker, specs), len(specs), "trials", "trial", progress, describe):
             result: TrialResult = done.value
             for rel, data in result.files.items():
                 (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
                 (out_dir / rel).write_bytes(data)
-            row = rows[done.index] = result.row
-            retries += done.attempts - 1
-            ok = sum(r["success"] for r in rows.values())
-            again = f"; retried {retries}" if retries else ""
-            bar.update()
-            bar.set_postfix_str(f"{row['trial_id']}: {row['end_reason']}; success {ok}/{len(rows)}{again}")
+            rows[done.index] = result.row
     except KeyboardInterrupt as exc:
         raise SweepInterrupted([rows[i] for i in sorted(rows)]) from exc
     finally:
-        bar.close()
         if token is not None:
             (out_dir / MARKER).unlink(missing_ok=True)
     return [rows[i] for i in range(len(specs))]
