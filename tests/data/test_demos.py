@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 from pathlib import Path
 
 import polars as pl
 import pytest
+from synthetic_demo import make_episode
 
 from tract_core.cli import main
-from tract_core.data.lerobot import LeRobotDataset
+from tract_core.data.demos import _seeds
+from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter
 from tract_core.task_graph import WIPING_GRAPH
 from tract_core.world import BENCHMARK, CAMERAS
 
@@ -93,3 +96,24 @@ def test_workers_do_not_change_the_dataset_and_runs_append(tmp_path: Path) -> No
     assert a.equals(b)
     assert _demos("--out", str(tmp_path / "A"), "--episodes", "1", "--seed", "2").returncode == 0
     _check_dataset(tmp_path / "A", 3, first_seed=0)
+
+
+def _dataset_with_seeds(root: Path, seeds: list[int]) -> Path:
+    writer = LeRobotWriter(root)
+    for seed in seeds:
+        writer.append(make_episode(seed, 12))
+    return root
+
+
+def test_a_rerun_on_held_seeds_is_refused_and_resume_skips_them(tmp_path: Path, capsys) -> None:
+    """After an interrupted run a plain rerun would write seeds 0 and 1 again: it is refused instead."""
+    root = _dataset_with_seeds(tmp_path / "D", [0, 1, 3])
+    assert main(["demos", "--out", str(root), "--episodes", "5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert f"{root} already holds seeds 0..1, 3 of 0..4; pass --resume to run only the missing ones" in err
+    assert main(["demos", "--out", str(root), "--episodes", "2", "--resume"]) == 0
+    assert "already holds seeds 0..1" in capsys.readouterr().out
+    assert LeRobotDataset(root).episodes["seed"].to_list() == [0, 1, 3]  # untouched
+    args = argparse.Namespace(out=root, seed=0, episodes=6, resume=True)
+    assert _seeds(args) == [2, 4, 5]

@@ -5,7 +5,9 @@ pose). Worker processes (spawn context, or Ray tasks with ``--backend ray``) gen
 parallel and return them; only the parent writes them, in episode order, one committed transaction
 each, so the dataset is the same for any ``--workers`` or backend and an interrupted run keeps
 every finished episode. An existing dataset at ``--out`` is appended to (if it holds the same
-benchmark). At the end the files are consolidated.
+benchmark), but never with a seed it already holds: such a run is refused, and ``--resume`` runs
+only the seeds of the range still missing (the rerun of an interrupted run). At the end the files
+are consolidated.
 """
 
 from __future__ import annotations
@@ -13,14 +15,14 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from functools import partial
 from pathlib import Path
 
 from tract_core import backend
 from tract_core.backend import Backend, in_order, track
 from tract_core.data.episode import Episode
-from tract_core.data.lerobot import LeRobotWriter, rework_count
+from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter, is_dataset, rework_count
 from tract_core.errors import UsageError
 from tract_core.world import parse_scene
 
@@ -40,6 +42,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--image-size", type=int, default=64, help="policy camera side in pixels (default 64)"
     )
+    parser.add_argument(
+        "--resume", action="store_true", help="skip the seeds of the range that --out already holds"
+    )
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -50,6 +55,31 @@ def _check(args: argparse.Namespace) -> None:
     if args.image_size < 16:
         raise UsageError(f"--image-size must be at least 16 pixels, got {args.image_size}")
     parse_scene(args.scene)
+
+
+def _seeds(args: argparse.Namespace) -> list[int]:
+    """The seeds to run: SEED..SEED+EPISODES-1, less those ``--out`` holds with ``--resume``;
+    without it a seed already there is a UsageError (a rerun would duplicate episodes)."""
+    wanted = range(args.seed, args.seed + args.episodes)
+    held = set(LeRobotDataset(args.out).episodes["seed"].drop_nulls()) if is_dataset(args.out) else set()
+    again = [s for s in wanted if s in held]
+    if again and not args.resume:
+        raise UsageError(
+            f"{args.out} already holds seeds {_spans(again)} of {_spans(wanted)}; "
+            "pass --resume to run only the missing ones, or choose another --seed"
+        )
+    return [s for s in wanted if s not in held]
+
+
+def _spans(seeds: Iterable[int]) -> str:
+    """``0..3, 7, 9..10``: consecutive seeds as ranges."""
+    spans: list[list[int]] = []
+    for s in seeds:
+        if spans and s == spans[-1][1] + 1:
+            spans[-1][1] = s
+        else:
+            spans.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in spans)
 
 
 def _episodes(
@@ -65,8 +95,11 @@ def _episodes(
 def run(args: argparse.Namespace) -> int:
     _check(args)
     where = backend.from_args(args)
+    seeds = _seeds(args)
+    if not seeds:
+        print(f"demos: {args.out} already holds seeds {_spans(range(args.seed, args.seed + args.episodes))}")
+        return 0
     writer = LeRobotWriter(args.out)
-    seeds = [args.seed + i for i in range(args.episodes)]
     t0 = time.perf_counter()
     metas, frames, reworks = [], 0, 0
     episodes = _episodes(seeds, args.friction, args.scene, args.image_size, where)
@@ -80,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     completions = [m["wipe_completion"] for m in metas if m.get("wipe_completion") is not None]
     median = f"{statistics.median(completions):.2f}%" if completions else "n/a"
     print(
-        f"demos: {len(metas)} episodes (seeds {seeds[0]}..{seeds[-1]}, {args.friction}, {args.scene} scene)"
+        f"demos: {len(metas)} episodes (seeds {_spans(seeds)}, {args.friction}, {args.scene} scene)"
         f" -> {args.out}\n"
         f"  success {successes}/{len(metas)} ({100 * successes / len(metas):.1f}%), "
         f"median wipe completion {median}, {reworks} with re-wipe (P4->P2), "
