@@ -346,6 +346,8 @@ class Session:
     def _queue_steps(self, n: int, done: Future) -> None:
         if self._status.state is not State.PAUSED:
             raise InvalidRequest(f"step needs a paused run, the session is {self._status.state}")
+        if self._steps > 0:  # one waiter at a time: a queue of steps would hold a shutdown behind it
+            raise InvalidRequest(f"a step is in progress ({self._steps} ticks to go)")
         if n < 1:
             raise InvalidRequest("step count must be >= 1")
         self._steps = n
@@ -353,11 +355,15 @@ class Session:
 
     def _finish(self, state: State, reason: str) -> None:
         self._close_recording(f"run {state}: {reason}")
+        self._end_steps()
+        self._set(state=state, reason=reason)
+        self._notify_end()
+
+    def _end_steps(self) -> None:
+        """A step request in progress returns now (its run ended, or the session closes)."""
         if self._steps > 0:
             self._steps = 0
             self._step_done.set_result(None)
-        self._set(state=state, reason=reason)
-        self._notify_end()
 
     def _notify_end(self) -> None:
         for listener in self._listeners:
@@ -384,6 +390,7 @@ class Session:
         self._loop, self._loop_key = None, None
 
     def _shutdown(self) -> None:
+        self._end_steps()
         self._close_recording("server shut down")
         self._drop_loop()
         self._closed = True

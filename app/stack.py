@@ -9,6 +9,7 @@ and handed to uvicorn, so nothing can take it in between.
 from __future__ import annotations
 
 import contextlib
+import signal
 import socket
 import threading
 from dataclasses import dataclass, field
@@ -68,6 +69,13 @@ def start_viser(host: str, port: int) -> viser.ViserServer:
     return server
 
 
+SHUTDOWN_GRACE_S = 5.0  # [s] requests still running at a shutdown get this long, then are cancelled
+
+
+def _terminated(sig: int, _frame: object) -> None:
+    raise SystemExit(128 + sig)
+
+
 class Stack:
     """Everything ``tract serve`` runs; ``close()`` stops it all (the sim thread, viser, rerun)."""
 
@@ -118,7 +126,11 @@ class Stack:
                 viewer=self.viewer,
             )
         )
-        self._server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="off"))
+        self._server = uvicorn.Server(
+            uvicorn.Config(
+                self.app, log_level="warning", lifespan="off", timeout_graceful_shutdown=SHUTDOWN_GRACE_S
+            )
+        )
         self._thread: threading.Thread | None = None
         self.session.set_speed(c.speed)
 
@@ -132,8 +144,20 @@ class Stack:
             self.session.start(self.config.run)
 
     def serve(self) -> None:
-        """Serve until interrupted (blocking)."""
-        self._server.run(sockets=[self._sock])
+        """Serve until SIGINT or SIGTERM (blocking); either ends in an exception, so that the caller's
+        ``finally: close()`` runs.
+
+        uvicorn re-raises the signal once it has stopped: SIGINT's default handler raises
+        KeyboardInterrupt, SIGTERM's would end the process there, before any cleanup (a rerun viewer
+        left running, a recording without its footer), so SIGTERM becomes ``SystemExit(143)``.
+        """
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _terminated) if main else None
+        try:
+            self._server.run(sockets=[self._sock])
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
 
     def serve_in_thread(self) -> None:
         self._thread = threading.Thread(target=self.serve, name="tract-http", daemon=True)

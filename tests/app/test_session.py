@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import replace
 
@@ -119,3 +120,22 @@ def test_realtime_paces_sim_time_to_the_wall_clock(session):
     st = session.status
     elapsed_sim, elapsed_wall = st.sim_time - s0, time.monotonic() - t0
     assert elapsed_sim <= elapsed_wall + 0.1  # never ahead of the wall clock
+
+
+def test_one_step_request_at_a_time_and_close_ends_it(tmp_path):
+    """A second step while one runs is refused (a queue of them once held a shutdown for minutes)."""
+    s = Session(stand_in_factory(), SessionConfig(recordings=tmp_path))
+    s.start(RunConfig(variant="TF"), paused=True)
+    returned = []
+    stepping = threading.Thread(target=lambda: returned.append(s.step(900)))
+    stepping.start()
+    wait_for(lambda: s.status.tick >= 0)
+    with pytest.raises(InvalidRequest, match="a step is in progress"):
+        s.step(1)
+    t0 = time.monotonic()
+    s.close()
+    stepping.join(timeout=10)
+    assert not stepping.is_alive() and returned[0].tick < 899
+    assert time.monotonic() - t0 < 10
+    events = read_series(next(tmp_path.glob("*.rrd")), "events/run")["text"].explode().to_list()
+    assert events[-1] == "server shut down"
