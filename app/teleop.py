@@ -56,6 +56,7 @@ class TeleopAppConfig:
     default_step: float = 0.005
     hold_hz: float = 10.0  # hold-button repeat rate: 5 mm steps move the target 5 cm/s
     panel_hz: float = 4.0  # status and timeline refresh rate
+    idle_timeout: float = 300.0  # [s] a teleop run nobody drives (and that records no demo) ends then
     gizmo_scale: float = 0.15
 
 
@@ -80,6 +81,7 @@ class Teleop:
         self.owner: int | None = None
         self._loop: TeleopLoop | None = None
         self._lock = threading.Lock()
+        self._last_input = time.monotonic()  # of the last request that passed claim()
 
     # ---------------------------------------------------------------- wiring
     def factory(self, fallback: LoopFactory) -> LoopFactory:
@@ -122,6 +124,15 @@ class Teleop:
                 raise Refused(
                     f"viser client {self.owner} drives teleop (you are client {client}); watch only"
                 )
+            self._last_input = time.monotonic()
+
+    def end_if_idle(self, loop: Loop) -> None:
+        """Sim thread, after each teleop tick: end the run once nobody has driven it for
+        ``idle_timeout`` seconds, so that its tick count and .rrd stop growing. A demo being recorded
+        is bounded by its own maximum length instead."""
+        idle = time.monotonic() - self._last_input
+        if idle > self.config.idle_timeout and self.loop.recorder.state is not RecState.RECORDING:
+            loop.done, loop.done_reason = True, f"teleop idle for {idle:.0f} s (nobody drove it)"
 
     def release(self, client: int) -> None:
         with self._lock:
@@ -513,6 +524,7 @@ class TeleopPanel:
     def tick(self, loop: Loop, rec: TickRecord) -> None:
         if rec.variant != TELEOP:
             return
+        self.teleop.end_if_idle(loop)
         self.marker.position = rec.attractor_pose[:3]
         red = any(rec.clamps.values())
         if red != self._red:

@@ -41,13 +41,13 @@ GIZMO = "/teleop/target"
 class Rig:
     """The dashboard stack with teleop mounted, on free loopback ports."""
 
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, record: bool = False, **teleop) -> None:
         config = ServeConfig(
             port=free_port(),
             viser_port=free_port(),
             results=tmp / "results",
-            session=SessionConfig(recordings=tmp / "recordings", record=False),
-            teleop=TeleopAppConfig(datasets=tmp / "data"),
+            session=SessionConfig(recordings=tmp / "recordings", record=record),
+            teleop=TeleopAppConfig(datasets=tmp / "data", **teleop),
         )
         self.stack = Stack(config, stand_in_factory())
         self.teleop, self.panel = self.stack.teleop, self.stack.teleop_panel
@@ -413,3 +413,30 @@ def test_an_episode_driven_through_the_gizmo_trains_beside_a_scripted_one(rig, t
         [*train, "--out", str(out), "--steps-scale", "0.002", "--no-progress"], check=True, cwd=ROOT
     )
     assert (out / "model.safetensors").is_file()
+
+
+def test_teleop_mode_nobody_drives_ends_and_its_recording_closes(tmp_path):
+    """Teleop mode ignores the episode's time limit (the operator ends it): unattended, it would tick
+    and grow its .rrd forever."""
+    rig = Rig(tmp_path, record=True, idle_timeout=2.0)
+    try:
+        with TestClient(rig.stack.app) as c:
+            c.post("/api/teleop/mode").raise_for_status()
+            session = rig.stack.session
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 3.0:  # driving keeps it going past the timeout
+                rig.teleop.nudge(np.array([0.0, 0.0, 0.001]), None)
+                time.sleep(0.3)
+            assert session.status.state.value == "running"
+            wait_for(lambda: session.status.state.value == "ended", timeout=30)
+            st = c.get("/api/session").json()
+            assert "teleop idle for" in st["reason"]
+            assert c.get("/api/teleop").json()["active"] is False
+            recording = tmp_path / "recordings" / st["recording"]
+            size = recording.stat().st_size
+            time.sleep(1.0)
+            assert (recording.stat().st_size, session.status.tick) == (size, st["tick"])
+            r = c.post("/api/teleop/label", json={"event": "next"})
+            assert r.status_code == 409
+    finally:
+        rig.close()
