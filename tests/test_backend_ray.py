@@ -61,20 +61,25 @@ class Cluster:
             **os.environ,
             "RAY_AUTH_TOKEN_PATH": str(token),
             "RAY_USAGE_STATS_ENABLED": "0",
-            # On a loaded machine a raylet stops waiting for its agents to start (15 s by default) and aborts.
-            "RAY_agent_register_timeout_ms": "300000",
             "PATH": f"{BIN}:{os.environ['PATH']}",
         }
         self.nodes: list[str] = []
 
     def start(self) -> None:
-        common = ["--num-cpus=1", "--block", f"--temp-dir={self.ray_tmp}", "--disable-usage-stats"]
-        self.head = self.popen(
-            ["ray", "start", "--head", f"--port={PORT}", "--include-dashboard=false", *common]
-        )
-        self.wait_nodes(1)
-        self.worker = self.popen(["ray", "start", f"--address={ADDRESS}", *common])
+        self.head = self.start_node(["--head", f"--port={PORT}", "--include-dashboard=false"], 1)
+        self.worker = self.start_node([f"--address={ADDRESS}"], 2)
         self.nodes = self.wait_nodes(2)
+
+    def start_node(self, args: list[str], alive: int, tries: int = 5) -> subprocess.Popen:
+        """`ray start --block` until ``alive`` nodes are. On a loaded machine a raylet can give up on
+        its agents after a fixed 15 s and exit (ray#65983); then the node is started again."""
+        common = ["--num-cpus=1", "--block", f"--temp-dir={self.ray_tmp}", "--disable-usage-stats"]
+        for _ in range(tries):
+            node = self.popen(["ray", "start", *args, *common])
+            if len(self.wait_nodes(alive, node)) >= alive:
+                return node
+            node.wait()
+        raise RuntimeError(f"ray start {' '.join(args)} failed {tries} times")
 
     def popen(self, cmd: list[str], **kw) -> subprocess.Popen:
         ns = ["nsenter", f"--net=/proc/{self.holder.pid}/ns/net", "--"]
@@ -90,15 +95,15 @@ class Cluster:
             proc.kill()  # a no-op once it has exited
         return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
-    def wait_nodes(self, n: int, timeout: float = 900) -> list[str]:
-        """The alive nodes' addresses, once ``n`` nodes are alive (a loaded machine starts Ray slowly)."""
+    def wait_nodes(self, n: int, node: subprocess.Popen | None = None, timeout: float = 900) -> list[str]:
+        """The alive nodes' addresses once ``n`` are alive, or once ``node`` has exited."""
         probe = (
             f"import json, ray; ray.init(address={ADDRESS!r}, log_to_driver=False); "
             "print(json.dumps([n['NodeManagerAddress'] for n in ray.nodes() if n['Alive']]))"
         )
         deadline = time.monotonic() + timeout
         nodes: list[str] = []
-        while len(nodes) < n and time.monotonic() < deadline:
+        while len(nodes) < n and time.monotonic() < deadline and (node is None or node.poll() is None):
             try:
                 r = self.run([sys.executable, "-c", probe], timeout=120)
             except subprocess.TimeoutExpired:  # ray.init waits on a head that is not up yet

@@ -32,7 +32,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from tqdm import tqdm
 
@@ -52,6 +52,8 @@ class Done(Generic[R]):
 
 
 class Backend(Protocol):
+    shared_storage: bool  # every worker sees the driver's files at the driver's paths
+
     def run(self, job: Job, items: Sequence[Any]) -> Iterator[Done]: ...
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Path | Shipped: ...
@@ -161,6 +163,7 @@ class LocalBackend:
     """``workers`` spawned processes (MuJoCo's GL context cannot be forked); 1 runs in this process."""
 
     workers: int = 1
+    shared_storage: ClassVar[bool] = True
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Path:
         return Path(path)  # every worker is on this machine
@@ -225,6 +228,7 @@ class RayBackend:
     num_cpus: float = 1.0  # per task: a trial or episode runs one simulation and one torch thread
     num_gpus: float = 0.0  # per task: a policy sees a GPU only if its task declares one
     max_retries: int = 3  # re-runs of a task whose worker process or node died
+    shared_storage: ClassVar[bool] = False  # each worker finds out (Shipped, the eval marker)
 
     def ship(self, path: Path, only: Sequence[str] = ()) -> Shipped:
         return Shipped.of(path, only)

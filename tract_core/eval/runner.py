@@ -147,7 +147,7 @@ def run_trials(
     ``loader`` must be picklable on any other backend. Ctrl-C raises :class:`SweepInterrupted`."""
     backend = backend or LocalBackend()
     out_dir = Path(out_dir)
-    token = None if isinstance(backend, LocalBackend) else secrets.token_hex(16)
+    token = None if backend.shared_storage else secrets.token_hex(16)
     if token is not None:
         (out_dir / MARKER).write_text(token)
     archs = sorted({ARCH_FOR_VARIANT[s.variant] for s in specs})  # ship only the checkpoints it runs
