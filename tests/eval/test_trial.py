@@ -26,6 +26,8 @@ def test_expert_trial_succeeds_without_ambiguity_or_stall(env, tmp_path):
     row = run_trial(loop, TrialSpec("A1", "perturbed", seed), EvalConfig(), tmp_path)
     assert row["end_reason"] == "completed" and row["success"], row["failure_reason"]
     assert row["phase_sequence"] == [0, 1, 2, 3, 4, 2, 3, 4, 5] and row["reworks"] == 1
+    # the expert re-wiped because its first wipe left ink; the re-wipe removed most of what was left
+    assert row["final_dirt"] < row["first_wipe_dirt"] < 0.1
     assert row["rule_hits"] == [] and row["pending_checks"] == [] and row["ambiguity"] is False
     assert not row["stall"]
     assert row["tool_xy_error_mm"] < 15.0 and abs(row["tool_z_error_mm"]) < 5.0  # _tool_returned's bounds

@@ -52,6 +52,7 @@ TRIAL_SCHEMA: dict[str, pl.DataType] = {
     "phase_sequence": pl.List(pl.Int64),  # oracle phases, run-length encoded
     "reworks": pl.Int64,
     "final_dirt": pl.Float64,
+    "first_wipe_dirt": pl.Float64,  # dirt left when the first P3 run ends (before re-wipes); null if none
     "state_wipe_completion": pl.Float64,  # % from the simulator's dirt mask, for cross-checking
     "tool_xy_error_mm": pl.Float64,  # final tool position against its holder pose, horizontal
     "tool_z_error_mm": pl.Float64,  # and vertical (a tool perched on the holder wall is ~ +10 mm)

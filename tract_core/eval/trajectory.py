@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tract_core.spaces import ACTION_DIM
+from tract_core.task_graph import Phase
 from tract_core.telemetry import TickRecord
 
 
@@ -66,6 +67,19 @@ class Trajectory:
             dirt=np.array([num(r.dirt_remaining) for r in records]),
             force=np.array([num(r.contact_force) for r in records]),
         )
+
+
+def first_wipe_dirt(traj: Trajectory, wipe_phase: int = Phase.P3) -> float | None:
+    """The dirt left on the last tick of the first (oracle) wiping run, before any re-wipe.
+
+    This separates the generator's first pass from what the P4 -> P2 re-wipes added; None while
+    the first wiping run has not ended.
+    """
+    runs = phase_runs(traj.oracle_phase)
+    for i, (phase, _, last) in enumerate(runs):
+        if phase == wipe_phase:
+            return float(traj.dirt[last]) if i + 1 < len(runs) else None
+    return None
 
 
 def phase_runs(phases: np.ndarray) -> list[tuple[int, int, int]]:

@@ -21,7 +21,7 @@ from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.eval.reviewer import review
 from tract_core.eval.sequence import COMPLETED, judge_sequence
 from tract_core.eval.stall import StallDetector
-from tract_core.eval.trajectory import Trajectory
+from tract_core.eval.trajectory import Trajectory, first_wipe_dirt
 from tract_core.rerun_log import RecorderConfig, RunRecorder
 from tract_core.runtime import ControlLoop
 from tract_core.telemetry import TickRecord
@@ -110,6 +110,7 @@ def run_trial(
         "phase_sequence": list(verdict.phases),
         "reworks": verdict.reworks,
         "final_dirt": float(traj.dirt[-1]),
+        "first_wipe_dirt": first_wipe_dirt(traj),
         "state_wipe_completion": float(100.0 * (1.0 - traj.dirt[-1])),
         "tool_xy_error_mm": 1e3 * tool_xy,  # final tool pose against its holder pose (privileged)
         "tool_z_error_mm": 1e3 * tool_z,
