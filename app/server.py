@@ -26,6 +26,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.limits import BodyLimit
 from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
 from app.paths import inside
 from app.rerun_viewer import RerunViewer
@@ -171,6 +172,7 @@ def create_app(
     viewer = viewer or RerunViewer()
     app.state.viewer = viewer
     _errors(app)
+    app.add_middleware(BodyLimit)  # before any body is read or parsed
 
     def status() -> StatusOut:
         return StatusOut.of(session.status)

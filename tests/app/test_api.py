@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import threading
 import time
 import urllib.request
@@ -259,3 +260,24 @@ def test_a_growing_recording_downloads_as_a_consistent_prefix(client, session):
             writer.join()
     final = path.read_bytes()
     assert all(len(b) >= 2 << 20 and final.startswith(b) for b in bodies)
+
+
+def test_an_oversized_body_is_refused_before_it_is_read(client):
+    """A 200 MB body took 28 s to refuse and stalled other requests; now the header decides."""
+    with serve(client.app) as base:
+        port = int(base.rsplit(":", 1)[1])
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+            t0 = time.monotonic()
+            sock.sendall(
+                b"POST /api/session/step HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                b"Content-Length: 200000000\r\n\r\n" + b" " * 65536
+            )
+            reply = b""
+            while b"bytes" not in reply and (part := sock.recv(4096)):
+                reply += part
+            took = time.monotonic() - t0
+        assert reply.startswith(b"HTTP/1.1 413") and b"request body over 65536 bytes" in reply and took < 2
+        with httpx.Client(base_url=base, timeout=30) as http:
+            chunked = http.post("/api/session/start", content=iter([b" " * 50_000] * 3))
+            assert chunked.status_code == 413  # no Content-Length: counted as it arrives
+            assert http.put("/api/session/speed", json={"speed": "max"}).status_code == 200
