@@ -29,6 +29,7 @@ from tract_core.sim.env import EnvConfig, WipeEnv
 
 PolicyLoader = Callable[[Path], LoadedPolicy]
 MARKER = ".tract-sweep"  # in the output directory while a sweep runs; holds the sweep's token
+FILE_COLUMNS = ("recording", "board_start", "board_end")  # row columns naming a trial's own files
 
 
 @dataclass
@@ -104,7 +105,7 @@ class TrialWorker:
         row = run_trial(loop, spec, self.config, out, checkpoint=checkpoint)
         if out == self.out_dir:
             return TrialResult(row)
-        rels = [row[k] for k in ("recording", "board_start", "board_end") if row[k] is not None]
+        rels = [row[k] for k in FILE_COLUMNS if row[k] is not None]
         files = {rel: (out / rel).read_bytes() for rel in rels}
         for rel in rels:
             (out / rel).unlink()
@@ -127,7 +128,7 @@ def check_checkpoints(root: Path, variants: list[str]) -> None:
 
 def discard_unfinished(out_dir: Path, rows: list[dict]) -> None:
     """Remove recordings and boards that no finished row names (trials cut off by Ctrl-C)."""
-    kept = {row[k] for row in rows for k in ("recording", "board_start", "board_end")}
+    kept = {row[k] for row in rows for k in FILE_COLUMNS}
     for sub in (RECORDINGS, BOARDS):
         for f in (out_dir / sub).glob("*") if (out_dir / sub).is_dir() else ():
             if str(f.relative_to(out_dir)) not in kept:
