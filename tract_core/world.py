@@ -12,7 +12,7 @@ from collections.abc import Iterable
 
 from tract_core.errors import UsageError
 
-BENCHMARK = "wipe-v2"  # protocol version of the world: scene, cameras, friction, expert, judge
+BENCHMARK = "wipe-v3"  # protocol version of the world: scene, cameras, friction, expert, judge
 LEGACY_BENCHMARK = "wipe-v1"  # what a dataset or checkpoint made before the world was recorded holds
 CAMERAS: tuple[str, ...] = ("external", "wrist", "overhead")  # every policy camera the scene has
 SCENES: tuple[str, ...] = ("fixed", "randomized")  # the holder pose: fixed, or jittered per seed

@@ -25,7 +25,7 @@ def test_expert_completes_a_legal_sequence(episode):
     # 15-50 s of sim time: a wipe, stepping back to inspect off the board, the return
     assert m["n_ticks"] == len(episode) and 450 < len(episode) < 1500
     assert m["source"] == "scripted" and m["seed"] == 1 and m["friction"]["condition"] == "nominal"
-    assert m["scene"] == "fixed" and m["benchmark"] == BENCHMARK == "wipe-v2"
+    assert m["scene"] == "fixed" and m["benchmark"] == BENCHMARK == "wipe-v3"
     xy, z, yaw = m["tool_rest_error"]
     assert xy < 0.015 and abs(z) < 0.005 and yaw < 0.15
     # the nominal board's sticky spot makes it push (extra lead), never past push_max
@@ -52,7 +52,33 @@ def test_episode_layout(episode):
     assert episode.action[:, 6].max() == 1.0 and episode.action[-1, 6] == 0.0
 
 
-REWORK_SEED = 2  # re-wipes once at nominal friction (inspections read 1.86, then 0.21 cm²)
+def test_stroke_plan_is_one_routine():
+    """Every episode plans the full region the same way: three columns from the near (-x) side, 5 cm
+    apart (at most 2·pad_half_x·(1 - column_overlap)), starting at the y end nearer the holder and
+    alternating; only the column jitter and the overshoot differ between episodes."""
+    env = WipeEnv(EnvConfig(render=False))
+    try:
+        env.reset(seed=0)
+        c, sc = ExpertConfig(), env.config.scene
+        h, (bx, by) = env.config.dirt.region_half, sc.board_center
+        region = np.array([bx - h, by - h, bx + h, by + h])
+        plans = [np.array(ScriptedExpert(env, np.random.default_rng(s)).plan(region)) for s in range(8)]
+        holder_y = env.holder_pose[0][1]
+    finally:
+        env.close()
+    for pts in plans:
+        assert pts.shape == (6, 2)
+        gaps, widest = np.diff(pts[::2, 0]), 2 * sc.pad_half[0] * (1 - c.column_overlap)
+        assert np.all(gaps > 0) and np.all(gaps <= widest + 2 * c.column_jitter)
+        assert np.allclose(pts[::2, 0], pts[1::2, 0])  # each stroke runs along y
+        near = np.argmin(np.abs(pts[:2, 1] - holder_y))
+        assert near == 0 and holder_y < by  # the first stroke leaves from the holder's side
+        assert np.all(np.sign(pts[1::2, 1] - pts[::2, 1]) == [1, -1, 1])  # boustrophedon
+    spread = np.ptp(np.stack(plans), axis=0)
+    assert np.all(spread[:, 0] <= 2 * c.column_jitter) and np.all(spread[:, 1] <= c.overshoot[1] + 1e-9)
+
+
+REWORK_SEED = 2  # re-wipes once at nominal friction (inspections read 3.93, then 0.00 cm²)
 
 
 @pytest.fixture(scope="module")

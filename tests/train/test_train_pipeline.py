@@ -232,3 +232,29 @@ def test_removing_a_finished_stage_refits_it_and_what_follows(
     ref, got = _weights(runs["tract"]), _weights(out)
     for k in ref:  # same seed, same schedules: the refit is the original run, bit for bit
         np.testing.assert_array_equal(ref[k], got[k], err_msg=k)
+
+
+def test_calib_data_recalibrates_on_held_out_demos(runs, tiny_dataset, tiny_configs, tmp_path, capsys):
+    """--calib-data on a finished run keeps every weight and redoes only the Manager calibration,
+    on the given demonstrations (normalised with the training set's statistics)."""
+    from tract_core.data.lerobot import LeRobotWriter
+
+    held = tmp_path / "held"
+    writer = LeRobotWriter(held)
+    for seed in (7, 8, 9):
+        ep = synthetic_episode(wiping_phases(rework=seed == 8), image_size=16, seed=seed)
+        ep.meta |= {"source": "scripted", "benchmark": BENCHMARK, "scene": "fixed"}
+        writer.append(ep)
+    out = tmp_path / "recalibrated"
+    shutil.copytree(runs["tract"], out)
+    before = json.loads((out / "config.json").read_text())["extra"]["calibration"]
+    argv = [*train_argv(tiny_dataset, "tract", out, tiny_configs), "--calib-data", str(held)]
+    assert run_cli(argv) == 0
+    assert "keeping every stage; recalibrating the Manager\n" in capsys.readouterr().err
+    after = json.loads((out / "config.json").read_text())["extra"]
+    assert before["score"]["episodes"] == 2 and after["calibration"]["score"]["episodes"] == 3
+    assert after["manager"] == after["calibration"]["config"]
+    ref, got = _weights(runs["tract"]), _weights(out)
+    assert all(np.array_equal(ref[k], got[k]) for k in ref)
+    assert json.loads((out / "run.json").read_text())["calib_data"] == str(held.resolve())
+    assert run_cli(argv) == 0 and "already trained" in capsys.readouterr().err

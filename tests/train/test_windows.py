@@ -14,9 +14,9 @@ def _unit_stats() -> NormStats:
     return NormStats(np.zeros(13), np.ones(13), np.zeros(7), np.ones(7))
 
 
-def _dataset(phases, fps=30.0) -> WindowDataset:
+def _dataset(phases, fps=30.0, **window) -> WindowDataset:
     ep = to_deployment_grid(synthetic_episode(phases, fps=fps), fps)
-    return WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K))
+    return WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K, **window))
 
 
 def _sample(ds: WindowDataset, t0: int, seq_len: int = 1, lag: int = 0) -> dict:
@@ -106,9 +106,15 @@ def test_advance_and_rework_targets_follow_the_lagged_accepted_phase():
     t_rw = int(np.flatnonzero((ph[:-1] == 4) & (ph[1:] == 2))[0]) + 1
     r = _sample(ds, t_rw, seq_len=4, lag=1)
     np.testing.assert_array_equal(r["prev_phase"], [4, 4, 4, 4])
-    np.testing.assert_array_equal(r["rework"], [1, 1, 1, 1])
+    # the transport back to the board with the Manager still in P4 is no rework evidence by default
+    # (it would teach the head the motion, not the dirt); rework_on_lag makes it positive
+    np.testing.assert_array_equal(r["rework"], [0, 0, 0, 0])
     assert not r["advance"].any()  # P2 is not n(P4)
-    assert _sample(ds, t_rw, seq_len=4, lag=0)["rework"].tolist() == [1, 0, 0, 0]
+    assert _sample(ds, t_rw, seq_len=4, lag=0)["rework"].tolist() == [0, 0, 0, 0]
+    assert _sample(ds, t_rw - 1, seq_len=1, lag=0)["rework"].tolist() == [1]  # the inspection's last tick
+    on_lag = _dataset(wiping_phases(rework=True), rework_on_lag=True)
+    np.testing.assert_array_equal(_sample(on_lag, t_rw, seq_len=4, lag=1)["rework"], [1, 1, 1, 1])
+    assert _sample(on_lag, t_rw, seq_len=4, lag=0)["rework"].tolist() == [1, 0, 0, 0]
     assert _sample(ds, 0, lag=1)["prev_phase"][0] == ph[0]  # c_{-1} = c_0 at the start
 
 

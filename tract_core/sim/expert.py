@@ -1,8 +1,11 @@
 """Scripted expert: completes the wiping sequence by commanding the attractor, labelling each tick.
 
 It is privileged (reads the tool pose, the contact force and the dirt mask from the simulator) and
-varies what a human demonstrator would: approach speeds, the stroke plan (columns, spacing,
-overshoot), wiping speed, pressing depth and pauses. Wiping is compliant: the attractor sits
+varies what a human demonstrator would: approach speeds, column jitter and overshoot, wiping speed,
+pressing depth and pauses. The stroke plan itself is the same every time (:meth:`ScriptedExpert.plan`):
+a person who wipes a board many times settles on one routine, and a deterministic plan is what an
+L1-trained chunk policy can imitate (two equally likely plans average into a stroke that wipes
+neither; docs/results.md, "Benchmark v2"). Wiping is compliant: the attractor sits
 ``press_depth`` below the board top, so the pad presses with F_n ≈ K·depth (10-15 N at
 K = 1000 N/m, plus the tool's weight).
 After each wipe it lifts off, steps back so that the overhead camera sees the whole board, and
@@ -62,7 +65,7 @@ class ExpertConfig:
     stroke_timeout: float = 6.0  # [s] per stroke
     turn_rate: float = 1.2  # [rad/s]
     press_depth: tuple[float, float] = (0.010, 0.015)  # attractor below the board top [m]
-    n_columns: tuple[int, int] = (2, 3)  # inclusive; two columns of a 10 cm pad barely cover 20 cm
+    column_overlap: float = 0.25  # least overlap of neighbouring columns, as a fraction of the pad width
     column_jitter: float = 0.008  # [m]
     overshoot: tuple[float, float] = (0.0, 0.015)  # stroke ends past the dirt region [m]
     yaw_noise: float = 0.08  # pad yaw on the board [rad]
@@ -167,7 +170,7 @@ class ScriptedExpert:
         c, sc = self.config, self.env.config.scene
         top = sc.board_thickness
         u = self.rng.uniform
-        strokes = self._plan(region)
+        strokes = self.plan(region)
         R_pad = _rz(self.rng.normal(0.0, c.yaw_noise))
         depth = u(*c.press_depth)
         first = strokes[0]
@@ -220,15 +223,21 @@ class ScriptedExpert:
             self._pose = self._tcp_for_pad(np.r_[pad + reach * ahead, z], R_pad, pad_in_tcp)
             yield self._action(), Phase.P3
 
-    def _plan(self, region: np.ndarray) -> list[np.ndarray]:
-        """Boustrophedon pad-centre waypoints covering region = [x_lo, y_lo, x_hi, y_hi] (world)."""
+    def plan(self, region: np.ndarray) -> list[np.ndarray]:
+        """Boustrophedon pad-centre waypoints covering region = [x_lo, y_lo, x_hi, y_hi] (world).
+
+        Columns run along y, from the near (−x) column outwards, spaced at most
+        2·pad_half_x·(1 − ``column_overlap``) apart, so a 20 cm region under the 10 cm pad gets three
+        columns (5 cm apart) and a small re-wipe box one or two. The first stroke starts at the y end
+        nearer the holder, where the tool comes from on the first wipe, and every re-wipe keeps that
+        routine.
+        """
         c, sc = self.config, self.env.config.scene
         px, py = sc.pad_half[:2]
         x_lo, y_lo, x_hi, y_hi = region
-        n = max(
-            int(self.rng.integers(c.n_columns[0], c.n_columns[1] + 1)), int(np.ceil((x_hi - x_lo) / (2 * px)))
-        )
-        wide = x_hi - x_lo > 2 * px  # else one stroke down the middle
+        span = x_hi - x_lo - 2 * px  # between the outermost column centres
+        wide = span > 0  # else one stroke down the middle
+        n = 1 + int(np.ceil(span / (2 * px * (1 - c.column_overlap)) - 1e-9)) if wide else 1
         xs = np.linspace(x_lo + px, x_hi - px, n) if wide else np.full(1, 0.5 * (x_lo + x_hi))
         xs = xs + self.rng.uniform(-c.column_jitter, c.column_jitter, len(xs))
         over = self.rng.uniform(*c.overshoot)
@@ -240,7 +249,7 @@ class ScriptedExpert:
         lim_x, lim_y = sc.board_half - px - 0.005, sc.board_half - py - 0.005
         xs = np.clip(xs, bx - lim_x, bx + lim_x)
         ya, yb = np.clip((ya, yb), by - lim_y, by + lim_y)
-        ends = (yb, ya) if self.rng.random() < 0.5 else (ya, yb)
+        ends = (ya, yb) if self.env.holder_pose[0][1] <= by else (yb, ya)
         pts = []
         for i, x in enumerate(xs):
             y0, y1 = ends if i % 2 == 0 else ends[::-1]

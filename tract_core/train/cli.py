@@ -2,7 +2,7 @@
 
     tract train --data DIR --arch {act,act_phase,flat,tract} --out DIR
                 [--device auto|cpu|cuda] [--seed S] [--steps-scale F]
-                [--policy-config JSON] [--train-config JSON]
+                [--policy-config JSON] [--train-config JSON] [--calib-data DIR]
 
 OUT receives ``model.safetensors`` + ``config.json`` (policy hyperparameters, normalisation stats,
 fitted Manager and integrator parameters and the world it was trained in under ``extra``),
@@ -48,6 +48,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--train-config", type=Path, help='JSON file of TrainConfig overrides; "stages" merge by name'
     )
     parser.add_argument(
+        "--calib-data",
+        type=Path,
+        help="held-out demonstrations to calibrate the Manager on (default: the training data, as the paper)",
+    )
+    parser.add_argument(
         "--threads", type=int, default=0, help="CPU threads of PyTorch (0: its default; 1 wins on a busy box)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -68,6 +73,7 @@ def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig
         "data": str(args.data.resolve()),
         "seed": args.seed,
         "steps_scale": args.steps_scale,
+        "calib_data": str(args.calib_data.resolve()) if args.calib_data else None,
         "policy": policy.to_dict(),
         "train": train.to_dict(),
     }
@@ -96,12 +102,17 @@ def _check_out(out: Path, identity: dict) -> bool:
     When only the schedules of some stages changed (say a longer Manager stage), or a stage's
     directory was removed (``rm -r OUT/stages/manager`` refits the Manager), the stages before the
     first such one are kept: with the same seed they are what a fresh run would train. That stage,
-    every later one and the calibration are discarded and retrained.
+    every later one and the calibration are discarded and retrained. When only ``--calib-data``
+    changed, every stage is kept and only the calibration is redone.
     """
     run_file = out / RUN_FILE
     if run_file.is_file():
         recorded = json.loads(run_file.read_text())
-        diff = sorted(k for k in identity if recorded.get(k) != identity[k])
+        diff = sorted(k for k in identity if recorded.get(k, None) != identity[k])
+        if diff == ["calib_data"]:
+            (out / "stages" / "calibration.json").unlink(missing_ok=True)
+            print("tract train: keeping every stage; recalibrating the Manager", file=sys.stderr)
+            return False
         first = _first_stale_stage(out, recorded, identity) if diff in ([], ["train"]) else None
         if first is not None:
             stages = [s["name"] for s in identity["train"]["stages"]]
@@ -151,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) -> int:
     progress = not args.no_progress and dist.main
     data, world = load_demonstrations(args.data, train_cfg.window, progress=progress)
+    calib = None
+    if args.calib_data is not None:
+        calib, _ = load_demonstrations(args.calib_data, train_cfg.window, progress=progress, stats=data.stats)
     image_size = int(data.episodes[0].images.shape[-1])
     try:
         policy_cfg = PolicyConfig.from_dict(
@@ -193,7 +207,7 @@ def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) 
     ctx = RunContext(
         out=out, dist=dist, metrics=MetricsLog(out / "metrics.jsonl", dist.main), progress=progress
     )
-    extra = run_pipeline(model, data, train_cfg, ctx)
+    extra = run_pipeline(model, data, train_cfg, ctx, calib)
     if dist.main:
         command = shlex.join(["tract", *sys.argv[1:]])
         if dist.world > 1:

@@ -27,12 +27,14 @@ def dataset_stats(ds: LeRobotDataset) -> NormStats:
 
 
 def load_demonstrations(
-    root: str | Path, cfg: WindowConfig, progress: bool = True
+    root: str | Path, cfg: WindowConfig, progress: bool = True, stats: NormStats | None = None
 ) -> tuple[WindowDataset, dict]:
     """Decode every episode once (uint8 in memory), resample it to 30 Hz and cut its windows.
 
-    Also returns the world the checkpoint will declare (``extra["world"]``): the dataset's
-    benchmark, the scenes its episodes were recorded in and the policy cameras of ``cfg``.
+    ``stats`` normalises with another dataset's statistics (a calibration set is normalised as the
+    training set is); None uses this dataset's own. Also returns the world the checkpoint will
+    declare (``extra["world"]``): the dataset's benchmark, the scenes its episodes were recorded in
+    and the policy cameras of ``cfg``.
     """
     root = Path(root)
     if not root.exists():
@@ -48,7 +50,7 @@ def load_demonstrations(
     missing = set(cfg.cameras) - set(ds.cameras)
     if missing:
         raise UsageError(f"dataset {root} lacks camera(s) {sorted(missing)}; it has {ds.cameras}")
-    stats = dataset_stats(ds)
+    stats = stats or dataset_stats(ds)
     episodes = (to_deployment_grid(e, float(ds.fps)) for e in ds)
     windows = WindowDataset(tqdm(episodes, total=len(ds), desc="load", disable=not progress), stats, cfg)
     return windows, declaration(ds.scenes, cfg.cameras, ds.benchmark)

@@ -264,7 +264,9 @@ def collect_evidence(
 
 
 def calibrate_manager(model: TractModel, data: WindowDataset, cfg: TrainConfig, ctx: RunContext) -> dict:
-    """Replay + grid search (rank 0), cached in ``OUT/stages/calibration.json``."""
+    """Replay + grid search (rank 0) on the demonstrations ``data``.
+
+    Cached in ``OUT/stages/calibration.json``."""
     path = ctx.out / "stages" / "calibration.json"
     if path.is_file():
         return json.loads(path.read_text())
@@ -295,8 +297,18 @@ def fit_integrator(data: WindowDataset) -> dict:
     return {"integrator": fit.config.to_dict(), "integrator_fit": fit.report()}
 
 
-def run_pipeline(model: TractModel, data: WindowDataset, cfg: TrainConfig, ctx: RunContext) -> dict:
-    """Every stage of ``cfg.arch`` in order; returns the checkpoint's ``extra`` (rank 0's is complete)."""
+def run_pipeline(
+    model: TractModel,
+    data: WindowDataset,
+    cfg: TrainConfig,
+    ctx: RunContext,
+    calib: WindowDataset | None = None,
+) -> dict:
+    """Every stage of ``cfg.arch`` in order; returns the checkpoint's ``extra`` (rank 0's is complete).
+
+    The Manager is calibrated on ``calib`` when given (held-out demonstrations: `tract train
+    --calib-data`), else on the training demonstrations as the paper does.
+    """
     summaries = {s.name: train_stage(model, data, cfg, i, ctx) for i, s in enumerate(cfg.stages)}
     for p in model.parameters():
         p.requires_grad_(False)
@@ -305,7 +317,7 @@ def run_pipeline(model: TractModel, data: WindowDataset, cfg: TrainConfig, ctx: 
     if not ctx.dist.main:
         return extra
     if model.phase_heads is not None:
-        report = calibrate_manager(model, data, cfg, ctx)
+        report = calibrate_manager(model, calib or data, cfg, ctx)
         extra["manager"] = report["config"]
         extra["calibration"] = {k: v for k, v in report.items() if k != "history"}
     if cfg.arch in INTEGRATOR_ARCHS:

@@ -22,7 +22,11 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   at the inspection, so the evidence is in the present observation. With the first design (1 only
   once the label had switched) the head learnt the return motion instead of the dirt: in closed
   loop, where the policy's P4 chunk heads for the holder, e_rw stayed below 0.02 with 12-36 % of
-  the dirt left, and the Manager advanced P4 -> P5.
+  the dirt left, and the Manager advanced P4 -> P5. The lagged ticks whose label already is the
+  rework target (the transport back to the board, with c_{t-1} = P4) are positives only when
+  ``rework_on_lag`` is set. By default they are not: with them, the head read the motion back to
+  the board instead of the dirt, so in closed loop a P4 chunk that drifted boardwards raised e_rw
+  and the Manager re-wiped a clean board until the time limit (docs/training.md, "Benchmark v3").
 
 The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
 command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
@@ -50,6 +54,7 @@ class WindowConfig:
     horizon: int = 30  # H
     history: int = 10  # K
     lag_max: int = 1  # d ~ U{0..lag_max}; d > 0 conditions on the previous segment's phase
+    rework_on_lag: bool = False  # also 1 on lagged ticks whose label already is the rework target
     cameras: tuple[str, ...] = CAMERAS
 
 
@@ -195,7 +200,9 @@ class WindowDataset:
             parts["k_star"].append(a.k_star[ticks])
             parts["advance"].append((a.phase[ticks] == self._succ[prev]).astype(np.float32))
             label = a.phase[ticks]
-            rework = self._rework[prev, label] | ((prev == label) & a.ends_in_rework[ticks])
+            rework = (prev == label) & a.ends_in_rework[ticks]
+            if self.cfg.rework_on_lag:
+                rework |= self._rework[prev, label]
             parts["rework"].append(rework.astype(np.float32))
             prefixes.append(a.lowdim[: t0 + seq_len])
         out = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
