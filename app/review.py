@@ -29,15 +29,13 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import polars as pl
-from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
-from fastapi import Path as PathParam
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
-from fastapi.routing import APIRoute
-from pydantic import BaseModel, ConfigDict, Field
-
+from app.contract import Route, errors
 from app.paths import inside
 from app.rerun_viewer import RerunViewer
+from fastapi import APIRouter, Body, HTTPException, Query, Response
+from fastapi import Path as PathParam
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, ConfigDict, Field
 from tract_core.eval.outputs import TRIALS
 from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
 from tract_core.rerun_log import read_series
@@ -269,10 +267,6 @@ class FrameCache:
 # -- API models ----------------------------------------------------------------------------------
 
 
-class ErrorOut(BaseModel):
-    detail: str
-
-
 class ConfigOut(BaseModel):
     blinded: bool
     categories: list[str]
@@ -469,37 +463,6 @@ def _telemetry(path: Path) -> TelemetryOut:
 # -- router --------------------------------------------------------------------------------------
 
 
-def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return {c: {"model": ErrorOut} for c in (*codes, 422)}
-
-
-def _describe(exc: RequestValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        if err["type"] == "json_invalid":
-            parts.append(f"malformed JSON: {err.get('ctx', {}).get('error', err['msg'])}")
-            continue
-        where = ".".join(str(p) for p in err["loc"] if p != "body") or "body"
-        parts.append(f"{where}: {err['msg']}")
-    return "; ".join(parts)
-
-
-class _Route(APIRoute):
-    """Invalid requests get 422 with one line of text: FastAPI's default echoes the input, which
-    need not even be serialisable (a NaN the JSON parser let through would turn it into a 500)."""
-
-    def get_route_handler(self) -> Any:
-        handler = super().get_route_handler()
-
-        async def route(request: Request) -> Response:
-            try:
-                return await handler(request)
-            except RequestValidationError as exc:
-                return JSONResponse({"detail": _describe(exc)}, status_code=422)
-
-        return route
-
-
 def review_router(
     results: Path = Path("results"),
     recordings: Path = Path("recordings"),
@@ -517,7 +480,7 @@ def review_router(
     catalog = Catalog(results, recordings, store)
     frames = FrameCache()
     viewers: list[RerunViewer] = [viewer] if viewer is not None else []
-    router = APIRouter(route_class=_Route)
+    router = APIRouter(route_class=Route)
 
     def run_labels(runs: list[Run]) -> dict[str, str]:
         if not blinded:
@@ -589,14 +552,14 @@ def review_router(
             )
         return out
 
-    @router.get("/api/review/config", response_model=ConfigOut, tags=["review"], responses=_errors())
+    @router.get("/api/review/config", response_model=ConfigOut, tags=["review"], responses=errors())
     def config() -> ConfigOut:
         """The review's mode and the annotation vocabulary."""
         return ConfigOut(
             blinded=blinded, categories=list(CATEGORIES), note_max=NOTE_MAX, reviewer_pattern=REVIEWER_PATTERN
         )
 
-    @router.get("/api/review/runs", response_model=list[RunOut], tags=["review"], responses=_errors())
+    @router.get("/api/review/runs", response_model=list[RunOut], tags=["review"], responses=errors())
     def list_runs() -> list[RunOut]:
         """`tract eval` runs under the results directory, and the dashboard's recordings."""
         runs, _ = catalog.scan()
@@ -606,7 +569,7 @@ def review_router(
             for r in runs
         ]
 
-    @router.get("/api/review/trials", response_model=list[TrialOut], tags=["review"], responses=_errors())
+    @router.get("/api/review/trials", response_model=list[TrialOut], tags=["review"], responses=errors())
     def list_trials(
         reviewer: ReviewerQ = None,
         run: RunId = None,
@@ -630,7 +593,7 @@ def review_router(
         "/api/review/trials/{trial_id}",
         response_model=TrialDetailOut,
         tags=["review"],
-        responses=_errors(404, 503),
+        responses=errors(404, 503),
     )
     def trial_detail(trial_id: TrialId, reviewer: ReviewerQ = None) -> TrialDetailOut:
         """One trial for the player: its views, timeline, and (once unblinded) what it was."""
@@ -654,7 +617,7 @@ def review_router(
         "/api/review/trials/{trial_id}/frames/{view}",
         tags=["review"],
         response_class=Response,
-        responses={200: {"content": {"image/jpeg": {}}}, **_errors(404, 503)},
+        responses={200: {"content": {"image/jpeg": {}}}, **errors(404, 503)},
     )
     def frame(
         trial_id: TrialId, view: ViewName, tick: Annotated[int, Query(ge=0, le=10_000_000)] = 0
@@ -674,7 +637,7 @@ def review_router(
         "/api/review/trials/{trial_id}/telemetry",
         response_model=TelemetryOut,
         tags=["review"],
-        responses=_errors(403, 404, 503),
+        responses=errors(403, 404, 503),
     )
     def telemetry(trial_id: TrialId, reviewer: ReviewerQ = None) -> TelemetryOut:
         """Raw vs accepted phase, γ, k_t, s_t and the loop's events: withheld while blinded."""
@@ -691,7 +654,7 @@ def review_router(
         "/api/review/trials/{trial_id}/viewer",
         response_model=ViewerOut,
         tags=["review"],
-        responses=_errors(403, 404, 503),
+        responses=errors(403, 404, 503),
     )
     def open_viewer(trial_id: TrialId, reviewer: ReviewerQ = None) -> ViewerOut:
         """Serve the full recording in rerun's web viewer (127.0.0.1 only): withheld while blinded."""
@@ -708,7 +671,7 @@ def review_router(
         "/api/review/trials/{trial_id}/annotations",
         response_model=list[AnnotationOut],
         tags=["review"],
-        responses=_errors(403, 404),
+        responses=errors(403, 404),
     )
     def history(trial_id: TrialId, reviewer: ReviewerQ = None) -> list[AnnotationOut]:
         """Every version submitted for the trial, oldest first; blinded: only the reviewer's own."""
@@ -724,7 +687,7 @@ def review_router(
         response_model=AnnotationOut,
         status_code=201,
         tags=["review"],
-        responses=_errors(400, 404, 409, 503),
+        responses=errors(404, 409, 503, body=True),
     )
     def submit(trial_id: TrialId, body: Annotated[AnnotationIn, Body()]) -> AnnotationOut:
         """Append a version of this reviewer's annotation; an edit names the version it replaces."""
@@ -744,7 +707,7 @@ def review_router(
         "/api/review/export",
         tags=["review"],
         response_class=Response,
-        responses={200: {"content": {"text/csv": {}, "application/octet-stream": {}}}, **_errors(403)},
+        responses={200: {"content": {"text/csv": {}, "application/octet-stream": {}}}, **errors(403)},
     )
     def export(
         fmt: Annotated[Literal["csv", "parquet"], Query(alias="format")] = "csv",
@@ -761,9 +724,7 @@ def review_router(
         df.write_parquet(buf)
         return Response(buf.getvalue(), media_type="application/octet-stream", headers=headers)
 
-    @router.get(
-        "/api/review/results", response_model=ResultsOut, tags=["review"], responses=_errors(403, 404)
-    )
+    @router.get("/api/review/results", response_model=ResultsOut, tags=["review"], responses=errors(403, 404))
     def results_from_reviews(run: Annotated[str, Query(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$")]) -> ResultsOut:
         """Table I of one `tract eval` run from the reviews, with Cohen's κ: refused while blinded."""
         require_unblinded("Table I")

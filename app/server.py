@@ -20,12 +20,12 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import FastAPI, HTTPException, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.contract import Route, allowed, errors, reply
 from app.limits import BodyLimit
 from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
 from app.paths import inside
@@ -169,6 +169,7 @@ def create_app(
         summary="Live TRACT wiping simulation: session control, recordings and results",
         version="0.1.0",
     )
+    app.router.route_class = Route  # before any route is added
     viewer = viewer or RerunViewer()
     app.state.viewer = viewer
     _errors(app)
@@ -190,7 +191,12 @@ def create_app(
     def get_session() -> StatusOut:
         return status()
 
-    @app.post("/api/session/start", response_model=StatusOut, tags=["session"])
+    @app.post(
+        "/api/session/start",
+        response_model=StatusOut,
+        tags=["session"],
+        responses=errors(400, 504, body=True),
+    )
     def start(body: StartIn | None = None) -> StatusOut:
         """Start a fresh episode (a new recording); rebuilds the loop if variant or checkpoint changed."""
         body = body or StartIn()
@@ -200,24 +206,31 @@ def create_app(
         session.start(run, paused=body.paused)
         return status()
 
-    @app.post("/api/session/pause", response_model=StatusOut, tags=["session"])
+    @app.post("/api/session/pause", response_model=StatusOut, tags=["session"], responses=errors(409, 504))
     def pause() -> StatusOut:
         session.pause()
         return status()
 
-    @app.post("/api/session/resume", response_model=StatusOut, tags=["session"])
+    @app.post("/api/session/resume", response_model=StatusOut, tags=["session"], responses=errors(409, 504))
     def resume() -> StatusOut:
         session.resume()
         return status()
 
-    @app.post("/api/session/step", response_model=StatusOut, tags=["session"])
+    @app.post(
+        "/api/session/step", response_model=StatusOut, tags=["session"], responses=errors(409, 504, body=True)
+    )
     def step(body: StepIn | None = None) -> StatusOut:
         """Run n ticks of a paused run and return when they are done."""
         body = body or StepIn()
         session.step(body.n)
         return status()
 
-    @app.post("/api/session/reset", response_model=StatusOut, tags=["session"])
+    @app.post(
+        "/api/session/reset",
+        response_model=StatusOut,
+        tags=["session"],
+        responses=errors(400, 504, body=True),
+    )
     def reset(body: ResetIn | None = None) -> StatusOut:
         """A fresh episode, paused at its first tick, with the given changes to the current run."""
         body = body or ResetIn()
@@ -233,7 +246,9 @@ def create_app(
         session.reset(run)
         return status()
 
-    @app.put("/api/session/speed", response_model=StatusOut, tags=["session"])
+    @app.put(
+        "/api/session/speed", response_model=StatusOut, tags=["session"], responses=errors(504, body=True)
+    )
     def speed(body: SpeedIn) -> StatusOut:
         """realtime: sim time follows wall time; max: as fast as the machine allows."""
         session.set_speed(body.speed)
@@ -283,25 +298,33 @@ def create_app(
         "/api/recordings/{name}",
         tags=["recordings"],
         response_class=StreamingResponse,
-        responses={200: {"content": {"application/octet-stream": {}}}},
+        responses={200: {"content": {"application/octet-stream": {}}}, **errors(404)},
     )
     def download(name: str) -> StreamingResponse:
         """The recording as it is now: a live run's file is sent up to its size at the request (rerun
         reads such a prefix as a truncated recording, ignoring an incomplete last message)."""
         return snapshot(recording(name), name)
 
-    @app.post("/api/recordings/{name}/viewer", response_model=ViewerOut, tags=["recordings"])
+    @app.post(
+        "/api/recordings/{name}/viewer",
+        response_model=ViewerOut,
+        tags=["recordings"],
+        responses=errors(404, 503),
+    )
     def open_viewer(name: str) -> ViewerOut:
         """Serve the recording in rerun's web viewer (127.0.0.1 only) and return its URL."""
         path = recording(name)
-        return ViewerOut(recording=name, url=viewer.open(path))
+        try:
+            return ViewerOut(recording=name, url=viewer.open(path))
+        except (OSError, RuntimeError) as exc:  # TimeoutError is an OSError
+            raise HTTPException(503, f"rerun's web viewer did not start: {exc}") from exc
 
     @app.get("/api/results", response_model=list[str], tags=["results"])
     def list_results() -> list[str]:
         """JSON result files under the results directory, newest first."""
         return [name for name, _ in _result_files(results)]
 
-    @app.get("/api/results/latest", response_model=ResultOut, tags=["results"])
+    @app.get("/api/results/latest", response_model=ResultOut, tags=["results"], responses=errors(404))
     def latest_result() -> ResultOut:
         """The newest readable JSON result file (e.g. the evaluation's Table I); a file that is not
         JSON (one being written, say) is skipped."""
@@ -363,23 +386,18 @@ def _result_files(results: Path) -> list[tuple[str, os.stat_result]]:
 
 
 def _errors(app: FastAPI) -> None:
-    def reply(status: int, message: str) -> JSONResponse:
-        return JSONResponse({"detail": message}, status_code=status)
-
-    @app.exception_handler(RequestValidationError)
-    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = []
-        for err in exc.errors():
-            where = ".".join(str(p) for p in err["loc"] if p != "body") or "body"
-            parts.append(f"{where}: {err['msg']}")
-        return reply(422, "; ".join(parts))
+    """Exceptions as :mod:`app.contract` answers; an HTTPException's headers are kept (a 405's
+    ``Allow``)."""
 
     @app.exception_handler(StarletteHTTPException)
     async def http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"not found: {request.url.path}"
-        return reply(exc.status_code, str(detail))
+        headers = exc.headers
+        if exc.status_code == 405:
+            headers = {**(headers or {}), "Allow": allowed(app, request.scope)}
+        return reply(exc.status_code, str(detail), headers)
 
     @app.exception_handler(UsageError)
     async def usage(_: Request, exc: UsageError) -> JSONResponse:

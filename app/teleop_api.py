@@ -16,6 +16,7 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.contract import Route, errors
 from app.loops import FRICTIONS
 from app.teleop import DATASET_PATTERN, EpisodeRow, Teleop
 from tract_core.errors import UsageError
@@ -47,11 +48,19 @@ class SaveIn(_Strict):
     dataset: Dataset | None = None
 
 
-class LabelIn(_Strict):
-    event: Literal["next", "rewipe", "oracle"] | None = Field(
-        None, description='"next": n(c); "rewipe": P4 -> P2; "oracle": the oracle\'s live phase'
+class EventIn(_Strict):
+    event: Literal["next", "rewipe", "oracle"] = Field(
+        description='"next": n(c); "rewipe": P4 -> P2; "oracle": the oracle\'s live phase'
     )
-    phase: Phase | None = Field(None, description="an explicit phase (must be a legal edge)")
+
+
+class PhaseIn(_Strict):
+    phase: Phase = Field(description="an explicit phase (must be a legal edge)")
+
+
+# exactly one of the two, in the schema itself: a body that names both or neither is a 422 the
+# OpenAPI spec predicts, not a check of the handler's
+LabelIn = EventIn | PhaseIn
 
 
 class RelabelIn(_Strict):
@@ -94,7 +103,7 @@ class LabelOut(BaseModel):
 
 
 def teleop_router(teleop: Teleop) -> APIRouter:
-    router = APIRouter(prefix="/api/teleop", tags=["teleop"])
+    router = APIRouter(prefix="/api/teleop", tags=["teleop"], route_class=Route)
 
     def status() -> TeleopOut | None:
         loop = teleop.built
@@ -125,50 +134,48 @@ def teleop_router(teleop: Teleop) -> APIRouter:
         """The teleop loop's state (null until teleop was first used)."""
         return status()
 
-    @router.post("/mode", response_model=TeleopOut)
+    @router.post("/mode", response_model=TeleopOut, responses=errors(409, 504, body=True))
     def mode(body: EpisodeIn | None = None) -> TeleopOut | None:
         """Teleop mode without recording: a fresh episode at real-time speed."""
         body = body or EpisodeIn()
         _call(lambda: teleop.enter(body.seed, body.friction, None))
         return status()
 
-    @router.post("/record", response_model=TeleopOut)
+    @router.post("/record", response_model=TeleopOut, responses=errors(409, 504, body=True))
     def record(body: EpisodeIn | None = None) -> TeleopOut | None:
         """Reset to a fresh episode and record it."""
         body = body or EpisodeIn()
         _call(lambda: teleop.record(body.seed, body.friction, None))
         return status()
 
-    @router.post("/stop", response_model=TeleopOut)
+    @router.post("/stop", response_model=TeleopOut, responses=errors(409, 504))
     def stop() -> TeleopOut | None:
         """End the recording; the episode then waits for save, discard or re-record."""
         _call(lambda: teleop.stop(None))
         return status()
 
-    @router.post("/save", response_model=SavedOut)
+    @router.post("/save", response_model=SavedOut, responses=errors(400, 409, body=True))
     def save(body: SaveIn | None = None) -> SavedOut:
         """Append the stopped episode (source "teleop") to the dataset through the LeRobot writer."""
         name = (body.dataset if body else None) or teleop.config.dataset
         _, index = _call(lambda: teleop.save(name, None))
         return SavedOut(dataset=name, episode_index=index)
 
-    @router.post("/discard", response_model=TeleopOut)
+    @router.post("/discard", response_model=TeleopOut, responses=errors(409))
     def discard() -> TeleopOut | None:
         _call(lambda: teleop.discard(None))
         return status()
 
-    @router.post("/rerecord", response_model=TeleopOut)
+    @router.post("/rerecord", response_model=TeleopOut, responses=errors(409, 504))
     def rerecord() -> TeleopOut | None:
         """Drop the episode and record it again from the same seed."""
         _call(lambda: teleop.rerecord(None))
         return status()
 
-    @router.post("/label", response_model=LabelOut)
+    @router.post("/label", response_model=LabelOut, responses=errors(409, body=True))
     def label(body: LabelIn) -> LabelOut:
         """Change the label of the frames recorded from now on; an illegal edge answers 409."""
-        if (body.event is None) == (body.phase is None):
-            raise HTTPException(422, "give exactly one of event and phase")
-        event = body.event if body.event is not None else body.phase
+        event = body.event if isinstance(body, EventIn) else body.phase
         return LabelOut(label=_call(lambda: teleop.label(event, None)))
 
     @router.get("/timeline", response_model=TimelineOut)
@@ -180,13 +187,13 @@ def teleop_router(teleop: Teleop) -> APIRouter:
         labels, oracle = loop.timeline()
         return TimelineOut(labels=labels.tolist(), oracle=oracle.tolist())
 
-    @router.put("/timeline", response_model=TimelineOut)
+    @router.put("/timeline", response_model=TimelineOut, responses=errors(409, body=True))
     def relabel(body: RelabelIn) -> TimelineOut:
         """Set the label of frames [start, stop) of the stopped episode; the sequence must stay legal."""
         _call(lambda: teleop.relabel(body.start, body.stop, body.phase, None))
         return timeline()
 
-    @router.get("/episodes", response_model=list[EpisodeRow])
+    @router.get("/episodes", response_model=list[EpisodeRow], responses=errors(400, 404))
     def episodes(dataset: DatasetQuery = None) -> list[EpisodeRow]:
         """The dataset's episodes: length, phases (run-length collapsed), success, source."""
         name = dataset or teleop.config.dataset
@@ -195,7 +202,7 @@ def teleop_router(teleop: Teleop) -> APIRouter:
             raise HTTPException(404, f"no dataset {name!r} under {teleop.config.datasets}/")
         return rows
 
-    @router.delete("/episodes/{index}", response_model=list[EpisodeRow])
+    @router.delete("/episodes/{index}", response_model=list[EpisodeRow], responses=errors(400, 404, 409))
     def delete(index: Annotated[int, PathParam(ge=0)], dataset: DatasetQuery = None) -> list[EpisodeRow]:
         """Delete one episode; the dataset is rewritten with the later episodes renumbered."""
         _call(lambda: teleop.delete(dataset or teleop.config.dataset, index, None))

@@ -1,0 +1,124 @@
+"""Schemathesis over the whole API of ``tract serve`` (dashboard, teleop and review routes), every
+check, with the repository's ``schemathesis.toml``.
+
+Quick (default suite): the real stack (uvicorn, viser, the session on the real ControlLoop and
+WipeEnv with the stand-in policy) over HTTP, a few positive and negative examples per operation.
+Operations that start a run or a viewer are bounded, not skipped: ``schemathesis.toml`` gives them
+3 examples, and every run of this stack ends after :data:`EPISODE` ticks, so that a step or resume
+of up to 900 ticks stays short. Slow: the ``schemathesis run --checks all`` command line against a
+real ``tract serve`` process with the shipped checkpoints.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from schemathesis import GenerationMode
+from schemathesis.config import SchemathesisConfig
+from standin_loop import make_stack, stand_in_factory
+from test_review_data import make_review_dirs
+
+from app.rerun_viewer import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / "schemathesis.toml"
+EPISODE = 60  # [ticks] every run of the fuzzed stack ends here
+QUICK = 5  # examples per operation at most (schemathesis.toml sets 3 for those that start runs)
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory):
+    root = tmp_path_factory.mktemp("api")
+    make_review_dirs(root)  # results/ with an eval run, recordings/ with a dashboard run: the stack's dirs
+    stack = make_stack(root, factory=stand_in_factory(time_limit=EPISODE))
+    try:
+        config = SchemathesisConfig.from_path(CONFIG)
+        schema = schemathesis.openapi.from_url(f"{stack.url}/openapi.json", config=config)
+        yield schema, [op.ok() for op in schema.get_all_operations()]
+    finally:
+        stack.close()
+
+
+def test_every_error_is_documented_as_one_line(api):
+    """No FastAPI HTTPValidationError left: every 4xx of every operation is an ErrorOut."""
+    _, operations = api
+    assert len(operations) == 39
+    for op in operations:
+        responses = op.definition.raw["responses"]
+        errors = {c: r for c, r in responses.items() if c.startswith(("4", "5"))}
+        assert "422" in errors, op.label
+        if "requestBody" in op.definition.raw:
+            assert {"400", "413"} <= set(errors), op.label
+        for r in errors.values():
+            assert r["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/ErrorOut"}
+
+
+def test_no_check_fails(api):
+    schema, operations = api
+    for op in operations:
+        examples = min(schema.config.generation_for(operation=op).max_examples or QUICK, QUICK)
+        strategies = [op.as_strategy(mode) for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE)]
+
+        @given(case=st.one_of(strategies))
+        @settings(
+            max_examples=examples,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            database=None,
+        )
+        def fuzz(case):
+            case.call_and_validate()  # every check schemathesis.toml leaves enabled: all of them
+
+        fuzz()
+
+
+@pytest.mark.slow
+def test_schemathesis_cli_against_tract_serve(tmp_path):
+    """``schemathesis run --checks all`` reports no failure against a real ``tract serve``."""
+    port, viser = free_port(), free_port()
+    dirs = [f"--{d}={tmp_path / d}" for d in ("recordings", "results", "datasets")]
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tract_core.cli",
+            "serve",
+            "--no-autostart",
+            f"--port={port}",
+            f"--viser-port={viser}",
+            *dirs,
+        ],
+        cwd=tmp_path,
+        env=os.environ | {"PYTHONPATH": str(ROOT)},
+    )
+    try:
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 300
+        while True:
+            try:
+                urllib.request.urlopen(f"{url}/api/session", timeout=5)
+                break
+            except OSError:
+                assert serve.poll() is None and time.monotonic() < deadline, "tract serve did not start"
+                time.sleep(1)
+        cli = Path(sys.executable).with_name("schemathesis")
+        run = subprocess.run(
+            [str(cli), "run", f"{url}/openapi.json", "--checks", "all", "-n", "20", "--seed", "0"],
+            cwd=ROOT,  # where it finds schemathesis.toml
+            capture_output=True,
+            text=True,
+            timeout=1800,
+        )
+        assert run.returncode == 0, run.stdout[-6000:]
+    finally:
+        serve.terminate()
+        serve.wait(timeout=60)
