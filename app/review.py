@@ -29,16 +29,17 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import polars as pl
-from app.contract import Route, errors
-from app.paths import inside
-from app.rerun_viewer import RerunViewer
 from fastapi import APIRouter, Body, HTTPException, Query, Response
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
+
+from app.contract import Route, errors
+from app.paths import inside
+from app.rerun_viewer import RerunViewer
 from tract_core.eval.outputs import TRIALS
 from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
-from tract_core.rerun_log import read_series
+from tract_core.rerun_log import RunRecorder, SentImages, read_series
 from tract_core.review_store import (
     CATEGORIES,
     ID_LENGTH,
@@ -66,6 +67,8 @@ ReviewerQ = Annotated[
     str | None, Query(pattern=REVIEWER_PATTERN, description="who is asking (blinding is per reviewer)")
 ]
 ViewName = Annotated[str, PathParam(pattern=r"^[a-z0-9_]{1,32}$")]
+# the recorder writing a recording now, if it is this process's live run (see Session.live_recording)
+LiveRecording = Callable[[Path], RunRecorder | None]
 
 
 # -- catalog -------------------------------------------------------------------------------------
@@ -94,10 +97,14 @@ class Run:
 
 
 class Catalog:
-    """Scans the results and recordings directories on every call; parsed files are cached by mtime."""
+    """Scans the results and recordings directories on every call; parsed files are cached by mtime,
+    and the live run's recording is described from its recorder (its mtime changes every second)."""
 
-    def __init__(self, results: Path, recordings: Path, store: ReviewStore) -> None:
+    def __init__(
+        self, results: Path, recordings: Path, store: ReviewStore, live: LiveRecording | None = None
+    ) -> None:
         self.results, self.recordings, self.store = Path(results), Path(recordings), store
+        self.live = live
         self._cache: dict[Path, tuple[int, Any]] = {}
         self._lock = threading.Lock()
 
@@ -141,7 +148,7 @@ class Catalog:
         files = [p for p in listed if (q := inside(self.recordings, p.name)) is not None and q.is_file()]
         if files:
             run_id = self.store.opaque(f"run:{RECORDINGS}")
-            found = [self._cached(p, lambda p, r=run_id: self._recording_trial(p, r)) for p in files]
+            found = [self._recording(p, run_id) for p in files]
             newest = max(p.stat().st_mtime for p in files)
             runs.append(
                 Run(run_id, RECORDINGS, "recordings", self.recordings, newest, tuple(t.id for t in found))
@@ -163,7 +170,13 @@ class Catalog:
             )
         return out
 
-    def _recording_trial(self, path: Path, run_id: str) -> Trial:
+    def _recording(self, path: Path, run_id: str) -> Trial:
+        recorder = self.live(path) if self.live is not None else None
+        if recorder is not None:
+            return self._recording_trial(path, run_id, lambda _: recorder.sent_events("run"))
+        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events))
+
+    def _recording_trial(self, path: Path, run_id: str, events_of: Callable[[Path], list[str]]) -> Trial:
         key = f"recording:{path.name}"
         m = _DASHBOARD_FILE.match(path.name)
         facts: dict[str, Any] = {"recording": path.name}
@@ -171,7 +184,7 @@ class Catalog:
             facts |= {"variant": m["variant"], "seed": int(m["seed"])}
         friction, unreadable = "unknown", None
         try:
-            events = read_series(path, "events/run")["text"].explode().to_list()
+            events = events_of(path)
         except KeyError:  # a recording that has not logged its start event (yet)
             events = []
         except UNREADABLE as exc:  # listed as unreadable, with the reason; the player answers 503
@@ -182,6 +195,10 @@ class Catalog:
                 friction = f["friction"]
                 break
         return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable)
+
+
+def _run_events(path: Path) -> list[str]:
+    return read_series(path, "events/run")["text"].explode().to_list()
 
 
 def unreadable_reason(exc: Exception, path: Path) -> str:
@@ -223,8 +240,7 @@ def read_views(path: Path) -> dict[str, View]:
     store = RrdReader(str(path)).stream().collect()
     cols = store.schema().component_columns()
     entities = {c.entity_path for c in cols if c.archetype.endswith("EncodedImage") and not c.is_static}
-    cams = sorted(e for e in entities if e.startswith("/camera/"))
-    ordered = cams + sorted(entities - set(cams))
+    ordered = _view_order(entities)
     if not ordered:
         return {}
     df = store.reader(index="tick", contents=ordered).to_polars().sort("tick")
@@ -236,27 +252,58 @@ def read_views(path: Path) -> dict[str, View]:
         offsets = np.concatenate([[0], np.cumsum(blobs.list.len().to_numpy(), dtype=np.int64)])
         times = rows["sim_time"].dt.total_nanoseconds().to_numpy() / 1e9
         media = rows[f"{entity}:EncodedImage:media_type"].list.first()[0]
-        views[entity.strip("/").removeprefix("camera/")] = View(
-            rows["tick"].to_numpy(), times, offsets, data, media
+        views[_view_name(entity)] = View(rows["tick"].to_numpy(), times, offsets, data, media)
+    return views
+
+
+def sent_views(sent: dict[str, SentImages]) -> dict[str, View]:
+    """:func:`read_views` of a live recording, from what its recorder has sent: the same views, with
+    no read of the file."""
+    by_path = {"/" + entity.strip("/"): images for entity, images in sent.items()}
+    views = {}
+    for entity in _view_order(set(by_path)):
+        images = by_path[entity]
+        offsets = np.concatenate([[0], np.cumsum([len(b) for b in images.blobs], dtype=np.int64)])
+        views[_view_name(entity)] = View(
+            images.ticks, images.times_ns / 1e9, offsets, b"".join(images.blobs), images.media_type
         )
     return views
 
 
-class FrameCache:
-    """Decoded recordings, least recently used first out."""
+def _view_order(entities: set[str]) -> list[str]:
+    cams = sorted(e for e in entities if e.startswith("/camera/"))
+    return cams + sorted(entities - set(cams))
 
-    def __init__(self, size: int = 4) -> None:
-        self.size = size
-        self._items: OrderedDict[tuple[Path, int], dict[str, View]] = OrderedDict()
+
+def _view_name(entity: str) -> str:
+    return entity.strip("/").removeprefix("camera/")
+
+
+class FrameCache:
+    """Decoded recordings, least recently used first out. A finished recording is decoded once (per
+    mtime); the live one is built from its recorder's images each time more were sent, never read
+    back from the file."""
+
+    def __init__(self, size: int = 4, live: LiveRecording | None = None) -> None:
+        self.size, self.live = size, live
+        self._items: OrderedDict[tuple[Path, str, int], dict[str, View]] = OrderedDict()
         self._lock = threading.Lock()
 
     def views(self, path: Path) -> dict[str, View]:
-        key = (path, path.stat().st_mtime_ns)
+        recorder = self.live(path) if self.live is not None else None
+        if recorder is not None:
+            sent = recorder.sent_images()
+            return self._get(
+                (path, "live", sum(len(s.ticks) for s in sent.values())), lambda: sent_views(sent)
+            )
+        return self._get((path, "file", path.stat().st_mtime_ns), lambda: read_views(path))
+
+    def _get(self, key: tuple[Path, str, int], make: Callable[[], dict[str, View]]) -> dict[str, View]:
         with self._lock:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
-        views = read_views(path)
+        views = make()
         with self._lock:
             self._items[key] = views
             while len(self._items) > self.size:
@@ -470,15 +517,18 @@ def review_router(
     *,
     blinded: bool = True,
     viewer: RerunViewer | None = None,
+    live: LiveRecording | None = None,
 ) -> APIRouter:
     """The review API under ``/api/review`` and the page at ``/review``.
 
     ``db_path`` defaults to ``recordings/reviews.sqlite``. ``viewer`` is the rerun web-viewer launcher
     (pass the dashboard's, so one viewer process serves both); one is made on first use otherwise.
+    ``live`` names the recorder of the recording being written (the dashboard session's
+    :meth:`~app.session.Session.live_recording`): that trial is served from what its recorder sent.
     """
     store = ReviewStore(db_path or Path(recordings) / "reviews.sqlite")
-    catalog = Catalog(results, recordings, store)
-    frames = FrameCache()
+    catalog = Catalog(results, recordings, store, live)
+    frames = FrameCache(live=live)
     viewers: list[RerunViewer] = [viewer] if viewer is not None else []
     router = APIRouter(route_class=Route)
 

@@ -160,6 +160,14 @@ class Session:
     def latest(self) -> TickRecord | None:
         return self._latest
 
+    def live_recording(self, path: Path) -> RunRecorder | None:
+        """The recorder writing ``path``, if that is the current run's recording (any thread may read
+        its ``sent_images`` / ``sent_events``: the review serves the live run from them)."""
+        recorder = self._recorder
+        if recorder is None or recorder.path.resolve() != Path(path).resolve():
+            return None
+        return recorder
+
     def add_listener(self, listener: Listener) -> None:
         self._call(lambda: self._listeners.append(listener))
 
@@ -313,7 +321,7 @@ class Session:
         recording = None
         if self.config.record:
             path = default_path(self.config.recordings, run.variant, run.seed)
-            self._recorder = RunRecorder(path, self.config.recorder)
+            self._recorder = RunRecorder(path, self.config.recorder, keep_sent=True)
             self._recorder.event(
                 f"start {run.variant} seed={run.seed} friction={run.friction} scene={run.scene}"
             )

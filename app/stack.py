@@ -124,6 +124,7 @@ class Stack:
                 recordings / "reviews.sqlite",
                 blinded=c.review_blinded,
                 viewer=self.viewer,
+                live=self.session.live_recording,
             )
         )
         self._server = uvicorn.Server(

@@ -18,11 +18,15 @@ one ``.rrd`` file with a default blueprint. Every tick is stamped on two timelin
 - ``events/<category>``: text for transitions, lineage resets, integrator resets, clamps, the
   loop's own events (stalls, env resets) and run-level events (start, divergence, end).
 
-:func:`read_series` reads one entity back into polars with rerun's own ``RrdReader``.
+:func:`read_series` reads one entity back into polars with rerun's own ``RrdReader``. Reading a file
+back costs a decode of all of it; a recorder made with ``keep_sent`` also remembers the images and
+events it has sent (:meth:`RunRecorder.sent_images`, :meth:`RunRecorder.sent_events`), so that the
+dashboard serves its live run from memory rather than decoding the growing file on every request.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,6 +43,7 @@ from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.telemetry import TickRecord
 
 APP_ID = "tract"
+JPEG = "image/jpeg"
 
 
 @dataclass(frozen=True)
@@ -89,14 +94,29 @@ def default_blueprint(config: RecorderConfig) -> rrb.Blueprint:
     )
 
 
+@dataclass(frozen=True)
+class SentImages:
+    """One image entity's rows as its recording holds them once sent: what reading it back gives."""
+
+    ticks: np.ndarray  # int64[N], increasing
+    times_ns: np.ndarray  # int64[N], sim time [ns] (rerun stores durations in ns)
+    blobs: tuple[bytes, ...]  # the N encoded images
+    media_type: str
+
+
 class RunRecorder:
-    """Streams one run to ``path`` (an .rrd file); use as a context manager or call :meth:`close`."""
+    """Streams one run to ``path`` (an .rrd file); use as a context manager or call :meth:`close`.
+
+    ``keep_sent``: remember the images and events sent so far (readable from any thread), at the
+    cost of holding the run's JPEGs in memory until the recorder is dropped.
+    """
 
     def __init__(
         self,
         path: str | Path,
         config: RecorderConfig | None = None,
         graph: TaskGraph = WIPING_GRAPH,
+        keep_sent: bool = False,
     ) -> None:
         self.config = config or RecorderConfig()
         self.path = Path(path)
@@ -107,6 +127,10 @@ class RunRecorder:
         self._prev: TickRecord | None = None
         self._columns: dict[str, _Column] = {}
         self._pending = 0  # ticks buffered since the last flush
+        self._keep = keep_sent
+        self._sent_lock = threading.Lock()
+        self._sent_images: dict[str, tuple[list[int], list[int], list[bytes]]] = {}
+        self._sent_events: dict[str, list[str]] = {}
         self._log_styles()
 
     def _log_styles(self) -> None:
@@ -156,8 +180,27 @@ class RunRecorder:
     def flush(self) -> None:
         """Send the buffered ticks, one ``send_columns`` call per entity."""
         for entity, col in self._columns.items():
-            col.send(self._rec, entity)
+            ticks, times_ns, values = col.send(self._rec, entity)
+            if self._keep and col.kind is _images and ticks:
+                with self._sent_lock:
+                    kept = self._sent_images.setdefault(entity, ([], [], []))
+                    kept[0].extend(ticks)
+                    kept[1].extend(times_ns)
+                    kept[2].extend(values)
         self._pending = 0
+
+    def sent_images(self) -> dict[str, SentImages]:
+        """Every image entity sent so far (``camera/<name>``, ``board``); empty without ``keep_sent``."""
+        with self._sent_lock:
+            return {
+                entity: SentImages(np.array(t, np.int64), np.array(ns, np.int64), tuple(blobs), JPEG)
+                for entity, (t, ns, blobs) in self._sent_images.items()
+            }
+
+    def sent_events(self, category: str) -> list[str]:
+        """The texts logged to ``events/<category>`` so far, in order; empty without ``keep_sent``."""
+        with self._sent_lock:
+            return list(self._sent_events.get(category, ()))
 
     @staticmethod
     def _scalar_values(rec: TickRecord) -> dict[str, float | int | np.ndarray | None]:
@@ -202,14 +245,20 @@ class RunRecorder:
             self._rec.set_time("tick", sequence=rec.tick)
             self._rec.set_time("sim_time", duration=rec.time_s)
         for category, (level, text) in lines.items():
-            self._rec.log(f"events/{category}", rr.TextLog(text, level=level))
+            self._text(category, text, level)
+
+    def _text(self, category: str, text: str, level: str) -> None:
+        self._rec.log(f"events/{category}", rr.TextLog(text, level=level))
+        if self._keep:
+            with self._sent_lock:
+                self._sent_events.setdefault(category, []).append(text)
 
     def event(self, text: str, level: str = "INFO") -> None:
         """A run-level event (start, divergence, end of run) at the last logged tick (0 before any)."""
         prev = self._prev
         self._rec.set_time("tick", sequence=prev.tick if prev is not None else 0)
         self._rec.set_time("sim_time", duration=prev.time_s if prev is not None else 0.0)
-        self._rec.log("events/run", rr.TextLog(text, level=level))
+        self._text("run", text, level)
 
     def board_due(self, tick: int) -> bool:
         return tick % self.config.board_every == 0
@@ -250,17 +299,20 @@ class _Column:
         self.times.append(row[1])
         self.values.append(value)
 
-    def send(self, rec: rr.RecordingStream, entity: str) -> None:
-        if not self.ticks:
-            return
+    def send(self, rec: rr.RecordingStream, entity: str) -> tuple[list[int], list[int], list]:
+        """Send the buffered rows and hand them back: ticks, sim times [ns] as stored, values."""
+        ticks, values = self.ticks, self.values
+        if not ticks:
+            return [], [], []
+        # in ns here, so that what was sent is known exactly (rerun would round seconds the same way)
+        times_ns = np.round(np.asarray(self.times, dtype=np.float64) * 1e9).astype(np.int64)
         indexes = [
-            rr.TimeColumn("tick", sequence=np.asarray(self.ticks)),
-            rr.TimeColumn("sim_time", duration=np.asarray(self.times)),
+            rr.TimeColumn("tick", sequence=np.asarray(ticks)),
+            rr.TimeColumn("sim_time", duration=times_ns.astype("timedelta64[ns]")),
         ]
-        rec.send_columns(entity, indexes=indexes, columns=self.kind(self.values))
-        self.ticks.clear()
-        self.times.clear()
-        self.values.clear()
+        rec.send_columns(entity, indexes=indexes, columns=self.kind(values))
+        self.ticks, self.times, self.values = [], [], []
+        return ticks, times_ns.tolist(), values
 
 
 def _scalars(values: list[np.ndarray]) -> rr.ComponentColumnList:
@@ -282,7 +334,7 @@ def _arrows(pairs: list[tuple[np.ndarray, np.ndarray]]) -> rr.ComponentColumnLis
 
 
 def _images(jpegs: list[bytes]) -> rr.ComponentColumnList:
-    return rr.EncodedImage.columns(blob=jpegs, media_type=["image/jpeg"] * len(jpegs))
+    return rr.EncodedImage.columns(blob=jpegs, media_type=[JPEG] * len(jpegs))
 
 
 def read_series(path: str | Path, entity: str, index: str = "tick") -> pl.DataFrame:
