@@ -22,11 +22,12 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, Field
 from starlette.applications import Starlette
-from starlette.routing import BaseRoute, Match
+from starlette.routing import Match
 from starlette.types import Scope
 
 from app.limits import MAX_BODY
 
+METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
 # what each status means in this API; a route lists the ones it can answer with
 REASONS = {
     400: "a bad choice the schema cannot express (an unknown checkpoint, a dataset path out of its root),"
@@ -55,13 +56,13 @@ def errors(*codes: int, body: bool = False) -> dict[int | str, dict[str, Any]]:
 
 
 def allowed(app: Starlette, scope: Scope) -> str:
-    """The ``Allow`` header of a 405: the methods of every route on the path. Starlette's names
-    only the first route that matched, and FastAPI makes one route per method."""
-    methods = set()
-    for route in app.router.routes:
-        if isinstance(route, BaseRoute) and route.matches(scope)[0] is not Match.NONE:
-            methods |= getattr(route, "methods", None) or set()
-    return ", ".join(sorted(methods))
+    """The ``Allow`` header of a 405: every method some route of the app takes on this path.
+    Starlette's names only the first route that matched, and FastAPI makes one route per method."""
+    return ", ".join(
+        method
+        for method in METHODS
+        if any(route.matches({**scope, "method": method})[0] is Match.FULL for route in app.router.routes)
+    )
 
 
 def reply(status: int, detail: str, headers: dict[str, str] | None = None) -> JSONResponse:

@@ -18,6 +18,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import httpx
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
@@ -32,6 +33,7 @@ from app.rerun_viewer import free_port
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "schemathesis.toml"
 EPISODE = 60  # [ticks] every run of the fuzzed stack ends here
+TIMEOUT = 300  # [s] per request: a start builds a loop (env, renderer), slow on a loaded machine
 QUICK = 5  # examples per operation at most (schemathesis.toml sets 3 for those that start runs)
 
 
@@ -42,28 +44,54 @@ def api(tmp_path_factory):
     stack = make_stack(root, factory=stand_in_factory(time_limit=EPISODE))
     try:
         config = SchemathesisConfig.from_path(CONFIG)
-        schema = schemathesis.openapi.from_url(f"{stack.url}/openapi.json", config=config)
-        yield schema, [op.ok() for op in schema.get_all_operations()]
+        schema = schemathesis.openapi.from_url(f"{stack.url}/openapi.json", config=config, timeout=TIMEOUT)
+        yield schema, [op.ok() for op in schema.get_all_operations()], stack.url
     finally:
         stack.close()
 
 
 def test_every_error_is_documented_as_one_line(api):
-    """No FastAPI HTTPValidationError left: every 4xx of every operation is an ErrorOut."""
-    _, operations = api
+    """No FastAPI HTTPValidationError left: every 4xx and 5xx of every operation is an ErrorOut, 422
+    is documented wherever there is input, 400 and 413 wherever there is a body."""
+    _, operations, _ = api
     assert len(operations) == 39
     for op in operations:
         responses = op.definition.raw["responses"]
         errors = {c: r for c, r in responses.items() if c.startswith(("4", "5"))}
-        assert "422" in errors, op.label
+        if op.definition.raw.get("parameters") or "requestBody" in op.definition.raw:
+            assert "422" in errors, op.label
         if "requestBody" in op.definition.raw:
             assert {"400", "413"} <= set(errors), op.label
         for r in errors.values():
             assert r["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/ErrorOut"}
 
 
+@pytest.mark.parametrize(
+    ("path", "allow"),
+    [("/api/teleop/timeline", "GET, PUT"), ("/api/review/trials/0123456789abcdef/annotations", "GET, POST")],
+)
+def test_a_405_names_every_method_of_the_path(api, path, allow):
+    r = httpx.request("TRACE", api[2] + path, timeout=TIMEOUT)
+    assert r.status_code == 405 and r.headers["allow"] == allow
+    assert r.json() == {"detail": "Method Not Allowed"}
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "words"),
+    [
+        ("POST", "/api/session/step", {"n": 0}, "n: Input should be greater than or equal to 1"),
+        ("POST", "/api/teleop/label", {"event": "next", "phase": 1}, "Extra inputs are not permitted"),
+        ("POST", "/api/teleop/label", {}, "Field required"),
+        ("GET", "/api/review/trials/xyz", None, "trial_id: String should match pattern"),
+    ],
+)
+def test_a_422_is_one_line_on_every_router(api, method, path, body, words):
+    r = httpx.request(method, api[2] + path, json=body, timeout=TIMEOUT)
+    assert r.status_code == 422 and isinstance(r.json()["detail"], str) and words in r.json()["detail"]
+
+
 def test_no_check_fails(api):
-    schema, operations = api
+    schema, operations, _ = api
     for op in operations:
         examples = min(schema.config.generation_for(operation=op).max_examples or QUICK, QUICK)
         strategies = [op.as_strategy(mode) for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE)]
@@ -76,7 +104,7 @@ def test_no_check_fails(api):
             database=None,
         )
         def fuzz(case):
-            case.call_and_validate()  # every check schemathesis.toml leaves enabled: all of them
+            case.call_and_validate(timeout=TIMEOUT)  # every check schemathesis.toml leaves on: all
 
         fuzz()
 
@@ -111,8 +139,9 @@ def test_schemathesis_cli_against_tract_serve(tmp_path):
                 assert serve.poll() is None and time.monotonic() < deadline, "tract serve did not start"
                 time.sleep(1)
         cli = Path(sys.executable).with_name("schemathesis")
+        limits = ["--request-timeout", str(TIMEOUT), "--max-response-time", str(TIMEOUT)]
         run = subprocess.run(
-            [str(cli), "run", f"{url}/openapi.json", "--checks", "all", "-n", "20", "--seed", "0"],
+            [str(cli), "run", f"{url}/openapi.json", "--checks", "all", "-n", "20", "--seed", "0", *limits],
             cwd=ROOT,  # where it finds schemathesis.toml
             capture_output=True,
             text=True,
