@@ -1,5 +1,5 @@
 """Schemathesis over the whole API of ``tract serve`` (dashboard, teleop and review routes), every
-check, with the repository's ``schemathesis.toml``.
+check, with ``tests/app/schemathesis.toml``.
 
 Quick (default suite): the real stack (uvicorn, viser, the session on the real ControlLoop and
 WipeEnv with the stand-in policy) over HTTP, a few positive and negative examples per operation.
@@ -31,7 +31,7 @@ from test_review_data import make_review_dirs
 from app.rerun_viewer import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "schemathesis.toml"
+CONFIG = Path(__file__).with_name("schemathesis.toml")
 EPISODE = 60  # [ticks] every run of the fuzzed stack ends here
 TIMEOUT = 300  # [s] per request: a start builds a loop (env, renderer), slow on a loaded machine
 QUICK = 5  # examples per operation at most (schemathesis.toml sets 3 for those that start runs)
@@ -140,9 +140,10 @@ def test_schemathesis_cli_against_tract_serve(tmp_path):
                 time.sleep(1)
         cli = Path(sys.executable).with_name("schemathesis")
         limits = ["--request-timeout", str(TIMEOUT), "--max-response-time", str(TIMEOUT)]
+        checks = ["--checks", "all", "-n", "20", "--seed", "0", *limits]
         run = subprocess.run(
-            [str(cli), "run", f"{url}/openapi.json", "--checks", "all", "-n", "20", "--seed", "0", *limits],
-            cwd=ROOT,  # where it finds schemathesis.toml
+            [str(cli), "--config-file", str(CONFIG), "run", f"{url}/openapi.json", *checks],
+            cwd=ROOT,
             capture_output=True,
             text=True,
             timeout=1800,
