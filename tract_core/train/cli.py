@@ -108,7 +108,7 @@ def _check_out(out: Path, identity: dict) -> bool:
     run_file = out / RUN_FILE
     if run_file.is_file():
         recorded = json.loads(run_file.read_text())
-        diff = sorted(k for k in identity if recorded.get(k, None) != identity[k])
+        diff = sorted(k for k in identity if recorded.get(k) != identity[k])
         if diff == ["calib_data"]:
             (out / "stages" / "calibration.json").unlink(missing_ok=True)
             print("tract train: keeping every stage; recalibrating the Manager", file=sys.stderr)

@@ -50,7 +50,8 @@ def load_demonstrations(
     missing = set(cfg.cameras) - set(ds.cameras)
     if missing:
         raise UsageError(f"dataset {root} lacks camera(s) {sorted(missing)}; it has {ds.cameras}")
-    stats = stats or dataset_stats(ds)
+    if stats is None:
+        stats = dataset_stats(ds)
     episodes = (to_deployment_grid(e, float(ds.fps)) for e in ds)
     windows = WindowDataset(tqdm(episodes, total=len(ds), desc="load", disable=not progress), stats, cfg)
     return windows, declaration(ds.scenes, cfg.cameras, ds.benchmark)
