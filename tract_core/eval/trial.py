@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
 
+from tract_core.eval.judge import TrialJudge
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.eval.reviewer import review
-from tract_core.eval.sequence import COMPLETED, judge_sequence
-from tract_core.eval.stall import StallDetector
-from tract_core.eval.trajectory import Trajectory, first_wipe_dirt
+from tract_core.eval.sequence import COMPLETED
+from tract_core.eval.trajectory import first_wipe_dirt
 from tract_core.rerun_log import RecorderConfig, RunRecorder
 from tract_core.runtime import ControlLoop
-from tract_core.telemetry import TickRecord
-from tract_core.wipe_metric import wipe_completion
 
 RECORDINGS = "recordings"
 BOARDS = "boards"
@@ -47,21 +44,13 @@ def run_trial(
     if config.record:
         cams = tuple(loop.obs["pixels"])
         recorder = RunRecorder(out_dir / rrd, RecorderConfig(cameras=cams, horizon=loop.policy.horizon))
-    stall = StallDetector(replace(config.stall, tick_hz=env.config.tick_hz))
-    records: list[TickRecord] = []
-    end_reason, stall_at, end_board = None, None, start_board
+    judge = TrialJudge(config.stall, config.success, tick_hz=env.config.tick_hz)
+    judge.start(start_board)
+    end_reason, end_board = None, start_board
     try:
         while end_reason is None:
             rec = loop.tick()
-            stall_at = stall.update(rec)
-            if stall_at is not None:
-                rec.events.append(f"stall: {stall_at.detail}")
-            if loop.done:
-                end_reason = loop.done_reason
-            elif stall_at is not None:
-                end_reason = "stall"
-            elif loop.info.get("tool_returned", False):
-                end_reason = COMPLETED
+            end_reason = judge.update(rec, loop.done, loop.done_reason, loop.info)
             board = None
             if end_reason is not None:
                 board = end_board = env.render_board()
@@ -69,17 +58,15 @@ def run_trial(
                 board = env.render_board()
             if recorder is not None:
                 recorder.log(rec, board=board)
-            records.append(replace(rec, images={}))  # the frames are the env's buffers
         if recorder is not None:
             recorder.event(f"trial ended: {end_reason}", level="INFO" if end_reason == COMPLETED else "WARN")
     finally:
         if recorder is not None:
             recorder.close()
 
-    if end_reason != "stall":
-        stall_at = None  # it fired on the tick the loop stopped for another reason
-    traj = Trajectory.from_records(records)
-    verdict = judge_sequence(traj, end_reason, config.success)
+    traj = judge.trajectory
+    verdict = judge.verdict(end_reason, end_board, env.tool_rest_error())
+    stall_at = verdict.stall
     rv = review(traj, config.success.max_dirt, config.review)
     boards = {}
     for name, img in (("start", start_board), ("end", end_board)):
@@ -87,11 +74,6 @@ def run_trial(
         (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out_dir / rel), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         boards[name] = str(rel)
-    tool_xy, tool_z, _ = env.tool_rest_error()
-    try:
-        wipe = wipe_completion(start_board, end_board)
-    except ValueError:  # no marker in the start image: undefined, never invented
-        wipe = None
     return {
         "trial_id": spec.trial_id,
         "variant": spec.variant,
@@ -99,21 +81,21 @@ def run_trial(
         "scene": scene,
         "seed": spec.seed,
         "success": verdict.success,
-        "wipe_completion": wipe,
+        "wipe_completion": verdict.wipe_completion,
         "ambiguity": rv.verdict,
         "stall": end_reason == "stall",
         "end_reason": end_reason,
         "failure_reason": verdict.failure,
-        "duration_s": float(traj.time_s[-1] + 1.0 / env.config.tick_hz),
-        "ticks": len(traj),
+        "duration_s": verdict.duration_s,
+        "ticks": verdict.ticks,
         "wall_s": time.perf_counter() - wall0,
         "phase_sequence": list(verdict.phases),
         "reworks": verdict.reworks,
-        "final_dirt": float(traj.dirt[-1]),
+        "final_dirt": verdict.dirt_remaining,
         "first_wipe_dirt": first_wipe_dirt(traj),
         "state_wipe_completion": float(100.0 * (1.0 - traj.dirt[-1])),
-        "tool_xy_error_mm": 1e3 * tool_xy,  # final tool pose against its holder pose (privileged)
-        "tool_z_error_mm": 1e3 * tool_z,
+        "tool_xy_error_mm": verdict.tool_xy_error_mm,  # final tool pose against its holder pose (privileged)
+        "tool_z_error_mm": verdict.tool_z_error_mm,
         "stall_start_s": None
         if stall_at is None
         else float(traj.time_s[traj.tick == stall_at.start_tick][0]),
