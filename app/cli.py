@@ -69,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
             stack.autostart()
         st = stack.session.status
         print(f"tract serve: dashboard {stack.url}  (viser http://{args.host}:{args.viser_port})")
-        print(f"tract serve: {st.state} {st.run.variant}" + (f" - {st.reason}" if st.reason else ""))
+        waiting = " (starts when the first page connects)" if config.autostart else ""
+        print(f"tract serve: {st.state} {st.run.variant}{waiting}")
         stack.serve()
     finally:
         stack.close()

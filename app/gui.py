@@ -78,7 +78,9 @@ class ControlPanel:
         ]
         if st.recording:
             lines.append(f"recording `{st.recording}`")
-        if st.reason:
+        if st.verdict is not None:
+            lines.append(f"**verdict:** {st.verdict.summary()}")
+        elif st.reason:
             lines.append(f"reason: {st.reason}")
         self.status.content = "  \n".join(lines)
 

@@ -23,6 +23,7 @@ from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -32,6 +33,7 @@ from app.paths import inside
 from app.rerun_viewer import RerunViewer
 from app.session import InvalidRequest, RunConfig, Session, Speed, State, Status
 from tract_core.errors import UsageError
+from tract_core.eval.judge import Verdict
 from tract_core.world import SCENES
 
 STATIC = Path(__file__).resolve().parent.parent / "web_static"
@@ -78,6 +80,38 @@ class SpeedIn(_Strict):
     speed: Speed
 
 
+class VerdictOut(BaseModel):
+    """The evaluation's judgement of a run that ended (``tract_core.eval.judge.Verdict``)."""
+
+    success: bool
+    summary: str = Field(description="one line: success or failure, reason, wipe %, phase sequence")
+    end_reason: str = Field(description="completed, stall, time_limit, diverged, terminated")
+    failure: str | None = Field(description="None on success, else end reason or order, tool_held, dirt")
+    phases: list[str] = Field(description="oracle phase sequence, run-length encoded (P0..P5)")
+    reworks: int
+    wipe_completion: float | None = Field(description="[%] from the board images, null when undefined")
+    dirt_remaining: float
+    tool_seated: bool
+    tool_xy_error_mm: float
+    duration_s: float
+
+    @classmethod
+    def of(cls, v: Verdict) -> VerdictOut:
+        return cls(
+            success=v.success,
+            summary=v.summary(),
+            end_reason=v.end_reason,
+            failure=v.failure,
+            phases=[f"P{p}" for p in v.phases if p >= 0],
+            reworks=v.reworks,
+            wipe_completion=v.wipe_completion,
+            dirt_remaining=v.dirt_remaining,
+            tool_seated=v.seated,
+            tool_xy_error_mm=v.tool_xy_error_mm,
+            duration_s=v.duration_s,
+        )
+
+
 class StatusOut(BaseModel):
     state: State
     variant: str
@@ -91,6 +125,7 @@ class StatusOut(BaseModel):
     tick_rate: float
     reason: str | None
     recording: str | None
+    verdict: VerdictOut | None = Field(description="how the run ended (a policy run that ended)")
 
     @classmethod
     def of(cls, st: Status) -> StatusOut:
@@ -108,6 +143,7 @@ class StatusOut(BaseModel):
             tick_rate=st.tick_rate,
             reason=st.reason,
             recording=st.recording,
+            verdict=None if st.verdict is None else VerdictOut.of(st.verdict),
         )
 
 
@@ -164,10 +200,14 @@ def create_app(
     results: Path = Path("results"),
     viewer: RerunViewer | None = None,
 ) -> FastAPI:
-    app = FastAPI(
+    # /docs and /redoc from fastapi-offline's package files (Swagger UI 5, ReDoc), not a CDN; no
+    # validator badge, which would ask validator.swagger.io
+    app = FastAPIOffline(
         title="tract dashboard",
         summary="Live TRACT wiping simulation: session control, recordings and results",
         version="0.1.0",
+        favicon_url="/favicon.ico",
+        swagger_ui_parameters={"validatorUrl": None},
     )
     viewer = viewer or RerunViewer()
     app.state.viewer = viewer
@@ -301,10 +341,11 @@ def create_app(
         """JSON result files under the results directory, newest first."""
         return [name for name, _ in _result_files(results)]
 
-    @app.get("/api/results/latest", response_model=ResultOut, tags=["results"])
-    def latest_result() -> ResultOut:
+    @app.get("/api/results/latest", response_model=ResultOut | None, tags=["results"])
+    def latest_result() -> ResultOut | None:
         """The newest readable JSON result file (e.g. the evaluation's Table I); a file that is not
-        JSON (one being written, say) is skipped."""
+        JSON (one being written, say) is skipped. null while there is none (200: no result yet is
+        not an error, and a polling page logs nothing)."""
         for name, st in _result_files(results):
             path = inside(results, name)  # again: it may have been replaced since it was listed
             try:
@@ -313,11 +354,15 @@ def create_app(
                 continue
             if isinstance(content, dict | list):
                 return ResultOut(name=name, modified=st.st_mtime, content=content)
-        raise HTTPException(404, f"no results yet under {results}/ that read as JSON (run `tract eval`)")
+        return None
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
         return FileResponse(STATIC / "index.html")
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon() -> FileResponse:
+        return FileResponse(STATIC / "favicon.svg", media_type="image/svg+xml")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     return app

@@ -6,6 +6,11 @@ takes effect at the next tick boundary. The thread hands each :class:`TickRecord
 (viser scene and plots) and to the run's :class:`~tract_core.rerun_log.RunRecorder`. A loop that
 raises, diverges or produces a non-finite pose ends its run with a reason; the session (and the
 server around it) keeps going.
+
+A policy run is watched by the evaluation's :class:`~tract_core.eval.judge.TrialJudge`: it ends
+where an evaluation trial would (time limit, stall, tool returned, divergence), and its
+:class:`~tract_core.eval.judge.Verdict` goes into the status and the recording (``events/verdict``).
+A loop with ``judged = False`` (teleop: the operator ends it) runs until it is done.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from tract_core.eval.judge import TrialJudge, Verdict
 from tract_core.rerun_log import RecorderConfig, RunRecorder, default_path
 from tract_core.telemetry import TickRecord
 
@@ -85,6 +91,7 @@ class Status:
     reason: str | None = None  # why the run ended or failed, or why a start failed
     recording: str | None = None  # file name under the recordings directory
     tick_rate: float = 0.0  # achieved ticks per wall-clock second, over the last 30 ticks
+    verdict: Verdict | None = None  # how the run ended, as the evaluation judges it (a judged run that ended)
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,7 @@ class Session:
         self._loop: Loop | None = None
         self._loop_key: tuple[str, str | None] | None = None
         self._recorder: RunRecorder | None = None
+        self._judge: TrialJudge | None = None
         self._latest: TickRecord | None = None
         self._steps = 0  # ticks still to run while paused
         self._deadline = 0.0  # wall-clock time of the next tick in real-time mode
@@ -147,7 +155,7 @@ class Session:
         self._walls: deque[float] = deque(maxlen=31)  # wall times of the last ticks, for tick_rate
         self._step_done: Future = Future()
         self._closed = False
-        self.costs = Costs(parts=("loop", "rerun", "board_render", "listeners"))
+        self.costs = Costs(parts=("loop", "judge", "rerun", "board_render", "listeners"))
         self._thread = threading.Thread(target=self._run, name="tract-sim", daemon=True)
         self._thread.start()
 
@@ -254,8 +262,20 @@ class Session:
             if bad:
                 raise FloatingPointError(f"non-finite {bad} at tick {rec.tick}")
             self._latest = rec
+            end = None
+            if self._judge is not None:
+                end = self._judge.update(rec, loop.done, loop.done_reason, loop.info)
+            elif loop.done:
+                end = loop.done_reason or "episode finished"
+            t2 = time.perf_counter()
+            costs.add("judge", t2 - t1)
+            t1 = t2
+            board = None
+            if (end is not None and self._judge is not None) or (
+                self._recorder is not None and self._recorder.board_due(rec.tick)
+            ):
+                board = loop.env.render_board()
             if self._recorder is not None:
-                board = loop.env.render_board() if self._recorder.board_due(rec.tick) else None
                 t2 = time.perf_counter()
                 self._recorder.log(rec, board=board)
                 t3 = time.perf_counter()
@@ -279,9 +299,11 @@ class Session:
             self._steps -= 1
             if self._steps == 0:
                 self._step_done.set_result(None)
-        if loop.done:
-            reason = loop.done_reason or "episode finished"
-            self._finish(State.FAILED if reason == "diverged" else State.ENDED, reason)
+        if end is not None:
+            verdict = None
+            if self._judge is not None:
+                verdict = self._judge.verdict(end, board, loop.env.tool_rest_error())
+            self._finish(State.FAILED if end == "diverged" else State.ENDED, end, verdict)
 
     def _pace(self, sim_time: float, now: float) -> None:
         """Real time: show sim time t at wall time anchor + t / factor; rebase rather than burst."""
@@ -310,6 +332,11 @@ class Session:
             self._status = Status(state=State.FAILED, run=run, speed=self._status.speed, reason=reason)
             self._notify_end()
             raise
+        self._judge = None
+        if getattr(self._loop, "judged", True):
+            env = self._loop.env
+            self._judge = TrialJudge(tick_hz=env.config.tick_hz)
+            self._judge.start(env.render_board())
         recording = None
         if self.config.record:
             path = default_path(self.config.recordings, run.variant, run.seed)
@@ -353,10 +380,14 @@ class Session:
         self._steps = n
         self._step_done = done
 
-    def _finish(self, state: State, reason: str) -> None:
+    def _finish(self, state: State, reason: str, verdict: Verdict | None = None) -> None:
+        if verdict is not None and self._recorder is not None:
+            level = "INFO" if verdict.success else "WARN"
+            self._recorder.event(verdict.summary(), level=level, category="verdict")
         self._close_recording(f"run {state}: {reason}")
+        self._judge = None
         self._end_steps()
-        self._set(state=state, reason=reason)
+        self._set(state=state, reason=reason, verdict=verdict)
         self._notify_end()
 
     def _end_steps(self) -> None:
@@ -373,10 +404,17 @@ class Session:
                 self._set(reason=f"{self._status.reason} (and a listener failed: {exc})")
 
     def _close_recording(self, event: str | None) -> None:
-        if self._recorder is not None:
-            if event:
-                self._recorder.event(event, level="ERROR" if "failed" in event else "INFO")
-            self._recorder.close()
+        """Finish the run's recording; one without a tick (a reset before the run ran) is deleted,
+        so that it is not listed, nor offered for review."""
+        rec = self._recorder
+        if rec is not None:
+            if rec.empty:
+                rec.close()
+                rec.path.unlink(missing_ok=True)
+            else:
+                if event:
+                    rec.event(event, level="ERROR" if "failed" in event else "INFO")
+                rec.close()
             self._recorder = None
 
     def _set(self, **changes: Any) -> Status:

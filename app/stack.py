@@ -139,8 +139,19 @@ class Stack:
         return f"http://{self.config.host}:{self.config.port}"
 
     def autostart(self) -> None:
-        """Start the configured run; a run that cannot start leaves its reason in the status."""
-        with contextlib.suppress(Exception):
+        """Start the configured run when the first viser client (the page's 3-D view) connects, so
+        that whoever opens the page sees it from its first tick; a run that cannot start leaves its
+        reason in the status."""
+        first = threading.Lock()
+
+        def connected(_: viser.ClientHandle) -> None:
+            if first.acquire(blocking=False):  # only the first client; never released
+                threading.Thread(target=self._start_configured, name="tract-autostart", daemon=True).start()
+
+        self.viser.on_client_connect(connected)
+
+    def _start_configured(self) -> None:
+        with contextlib.suppress(Exception):  # the reason is in the status
             self.session.start(self.config.run)
 
     def serve(self) -> None:

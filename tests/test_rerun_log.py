@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tract_core.rerun_log import RecorderConfig, RunRecorder, default_path, read_series
+from tract_core.rerun_log import RecorderConfig, RunRecorder, default_blueprint, default_path, read_series
 from tract_core.telemetry import TickRecord
 
 H = 30
@@ -99,3 +99,22 @@ def test_default_path_never_overwrites(tmp_path):
     first = default_path(tmp_path, "A0", 1)
     first.write_bytes(b"")
     assert default_path(tmp_path, "A0", 1) != first
+
+
+def test_the_blueprint_gives_each_quantity_its_own_axis():
+    """Wipe completion (0-1) and contact force (0-20 N) on one axis would flatten the completion."""
+
+    def views(container):
+        for item in getattr(container, "contents", []):
+            yield from views(item)
+        if hasattr(container, "origin"):
+            yield container
+
+    series = [
+        v
+        for v in views(default_blueprint(RecorderConfig()).root_container)
+        if type(v).__name__ == "TimeSeriesView"
+    ]
+    origins = [str(v.origin) for v in series]
+    assert "/wipe" in origins and "/contact" in origins
+    assert all(str(v.contents) == "$origin/**" for v in series)  # none gathers entities from elsewhere

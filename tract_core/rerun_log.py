@@ -16,7 +16,8 @@ one ``.rrd`` file with a default blueprint. Every tick is stamped on two timelin
 - ``command/policy`` (ensemble output), ``command/sent`` (after the integrator), 7-D each;
 - ``wipe/completion``, ``contact/force``;
 - ``events/<category>``: text for transitions, lineage resets, integrator resets, clamps, the
-  loop's own events (stalls, env resets) and run-level events (start, divergence, end).
+  loop's own events (stalls, env resets), run-level events (start, divergence, end) and
+  ``events/verdict``, the evaluation's judgement of a run that ended (:mod:`tract_core.eval.judge`).
 
 :func:`read_series` reads one entity back into polars with rerun's own ``RrdReader``.
 """
@@ -78,9 +79,9 @@ def default_blueprint(config: RecorderConfig) -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="/integrator", name="s, ρ, ẽ, R"),
                 rrb.TimeSeriesView(origin="/manager", name="p_adv, e_rw"),
-                rrb.TimeSeriesView(
-                    origin="/", contents=["/wipe/**", "/contact/**"], name="wipe completion, contact force"
-                ),
+                # one axis per quantity: completion is 0-1, the pad force 0-20 N
+                rrb.TimeSeriesView(origin="/wipe", name="wipe completion (0-1)"),
+                rrb.TimeSeriesView(origin="/contact", name="contact force [N]"),
                 rrb.TextLogView(origin="/events", name="events"),
             ),
             column_shares=[1, 2, 2],
@@ -204,12 +205,18 @@ class RunRecorder:
         for category, (level, text) in lines.items():
             self._rec.log(f"events/{category}", rr.TextLog(text, level=level))
 
-    def event(self, text: str, level: str = "INFO") -> None:
-        """A run-level event (start, divergence, end of run) at the last logged tick (0 before any)."""
+    def event(self, text: str, level: str = "INFO", category: str = "run") -> None:
+        """A run-level event (start, divergence, end of run; ``events/verdict``: how it was judged)
+        at the last logged tick (0 before any)."""
         prev = self._prev
         self._rec.set_time("tick", sequence=prev.tick if prev is not None else 0)
         self._rec.set_time("sim_time", duration=prev.time_s if prev is not None else 0.0)
-        self._rec.log("events/run", rr.TextLog(text, level=level))
+        self._rec.log(f"events/{category}", rr.TextLog(text, level=level))
+
+    @property
+    def empty(self) -> bool:
+        """No tick was logged (a run reset before it ran)."""
+        return self._prev is None
 
     def board_due(self, tick: int) -> bool:
         return tick % self.config.board_every == 0

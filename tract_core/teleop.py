@@ -252,6 +252,7 @@ class TeleopLoop:
     """The operator's control loop; the dashboard's session drives it like any ``Loop``."""
 
     variant = TELEOP
+    judged = False  # the operator ends a demonstration; the session's trial judge does not
 
     def __init__(
         self, env: WipeEnv, config: TeleopConfig | None = None, graph: TaskGraph = WIPING_GRAPH

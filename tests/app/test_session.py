@@ -139,3 +139,33 @@ def test_one_step_request_at_a_time_and_close_ends_it(tmp_path):
     assert time.monotonic() - t0 < 10
     events = read_series(next(tmp_path.glob("*.rrd")), "events/run")["text"].explode().to_list()
     assert events[-1] == "server shut down"
+
+
+def test_a_run_ends_with_the_evaluations_verdict(tmp_path):
+    s = Session(stand_in_factory(time_limit=20), SessionConfig(recordings=tmp_path))
+    try:
+        s.set_speed(Speed.MAX)
+        st = s.start(RunConfig(variant="TF", seed=2))
+        assert st.verdict is None
+        wait_for(lambda: s.status.state is State.ENDED, timeout=300.0)  # a bound for a loaded machine
+        st = s.status
+        v = st.verdict
+        assert v is not None and st.reason == "time_limit"
+        assert (v.success, v.end_reason, v.failure, v.ticks) == (False, "time_limit", "time_limit", 20)
+        assert v.phases == (0,) and v.seated  # the circling stand-in never takes the tool
+        assert v.wipe_completion == 0.0  # from the start and end board images
+        events = read_series(tmp_path / st.recording, "events/verdict")["text"].explode().to_list()
+        assert events == [v.summary()] == ["failure · time limit · wiped 0.0 % · P0 · 0.7 s"]
+        assert s.reset().verdict is None  # a new run has none yet
+    finally:
+        s.close()
+
+
+def test_reset_discards_an_empty_recording(session):
+    first = session.start(RunConfig(variant="TF", seed=1), paused=True).recording
+    second = session.reset().recording
+    folder = session.config.recordings
+    assert not (folder / first).exists() and (folder / second).exists()
+    session.step(2)
+    session.reset()
+    assert (folder / second).exists()  # it holds two ticks
