@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import threading
 import time
@@ -75,13 +76,32 @@ def test_openapi_documents_every_endpoint(client):
         ("post", "/api/recordings/..%2Fpyproject.toml/viewer", None, 404, "not found"),
         ("get", "/api/recordings/..pyproject.toml", None, 404, "no recording"),
         ("get", "/api/recordings/missing.rrd", None, 404, "no recording"),
-        ("get", "/api/results/latest", None, 404, "no results"),
     ],
 )
 def test_bad_input_gets_a_clear_4xx(client, method, path, body, status, words):
     r = client.request(method.upper(), path, json=body)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
+
+
+def test_no_result_yet_is_null_not_an_error(client):
+    r = client.get("/api/results/latest")
+    assert r.status_code == 200 and r.json() is None
+
+
+def test_docs_and_favicon_are_served_from_this_machine(client):
+    """/docs and /redoc load their scripts and styles from this server, never a CDN."""
+    for page in ("/docs", "/redoc"):
+        html = client.get(page).text
+        assets = re.findall(r'(?:src|href)="([^"]+)"', html)
+        assert assets, html
+        for url in assets:
+            assert url.startswith("/"), (page, url)
+            assert client.get(url).status_code == 200, url
+        assert "https://" not in html and "fonts.googleapis" not in html, page
+    assert "validatorUrl" in client.get("/docs").text  # no badge asking validator.swagger.io
+    icon = client.get("/favicon.ico")
+    assert icon.status_code == 200 and icon.headers["content-type"].startswith("image/svg")
 
 
 def test_malformed_json_is_422(client):
