@@ -53,8 +53,32 @@ function renderStatus(st) {
     `tick ${Math.max(st.tick, 0)} · t = ${st.sim_time.toFixed(1)} s · ${st.tick_rate.toFixed(0)} ticks/s`,
   ];
   if (st.recording) lines.push(`recording ${st.recording}`);
-  if (st.reason) lines.push(`reason: ${st.reason}`);
+  if (st.reason && !st.verdict) lines.push(`reason: ${st.reason}`);
   box.textContent = lines.join("\n");
+  renderVerdict(st.verdict);
+}
+
+// The evaluation's judgement of the run that ended (tract_core.eval.judge), null while it runs.
+function renderVerdict(v) {
+  const box = $("verdict");
+  box.hidden = !v;
+  box.dataset.success = v ? String(v.success) : "";
+  if (!v) return;
+  const wiped = v.wipe_completion === null ? "–" : `${v.wipe_completion.toFixed(1)} %`;
+  const rows = [
+    ["verdict", v.success ? "success" : "failure"],
+    ["reason", v.summary.split(" · ")[1]],
+    ["wiped", wiped],
+    ["phases", v.phases.join(" → ") || "–"],
+    ["tool", v.tool_seated ? "in its holder" : `not seated (${v.tool_xy_error_mm.toFixed(0)} mm off)`],
+  ];
+  box.replaceChildren(...rows.map(([k, val]) => {
+    const row = document.createElement("div");
+    const key = document.createElement("b");
+    key.textContent = `${k} `;
+    row.append(key, val);
+    return row;
+  }));
 }
 
 const fmt = (v, digits = 3) => (v === null || v === undefined ? "–" : Number(v).toFixed(digits));
@@ -63,7 +87,7 @@ const phase = (v) => (v === null || v === undefined ? "–" : PHASES[v] ?? v);
 
 function renderTick(t) {
   const body = $("tick-table").tBodies[0];
-  if (!t) { body.innerHTML = ""; return; }
+  if (!t) { body.replaceChildren(); return; }
   const s = t.scalars;
   const rows = [
     ["raw c̃ / accepted c", `${phase(s.raw_phase)} / ${phase(s.accepted_phase)}`],
@@ -75,43 +99,65 @@ function renderTick(t) {
     ["contact force", `${fmt(s.contact_force, 1)} N`],
     ["q_t · epoch", `${t.transition_seq} · ${t.epoch}`],
   ];
-  body.innerHTML = rows.map(([k, v]) => `<tr><td>${k}</td><td>${v}</td></tr>`).join("");
+  while (body.rows.length < rows.length) body.insertRow().append(document.createElement("td"), document.createElement("td"));
+  rows.forEach(([k, v], i) => {
+    const [key, val] = body.rows[i].cells;
+    if (key.textContent !== k) key.textContent = k;
+    if (val.textContent !== v) val.textContent = v;
+  });
 }
+
+// Rows are kept by recording name and only added, moved or removed, so a button under the
+// pointer stays the same element while the list refreshes.
+const recordingRows = new Map();
 
 async function refreshRecordings() {
   let list;
   try { list = await api("GET", "/api/recordings"); } catch { return; }
   const ul = $("recording-list");
-  ul.replaceChildren(...list.slice(0, 30).map((r) => {
-    const li = document.createElement("li");
-    const name = document.createElement("span");
-    name.className = "name";
-    name.textContent = r.name;
-    name.title = `${(r.size_bytes / 1e6).toFixed(1)} MB`;
-    const dl = document.createElement("a");
-    dl.href = `/api/recordings/${encodeURIComponent(r.name)}`;
-    dl.textContent = "download";
-    const open = document.createElement("button");
-    open.textContent = "rerun";
-    open.onclick = async () => {
-      open.disabled = true;
-      try {
-        const v = await api("POST", `/api/recordings/${encodeURIComponent(r.name)}/viewer`);
-        window.open(v.url, "_blank", "noopener");
-        showError(null);
-      } catch (err) { showError(err); }
-      open.disabled = false;
-    };
-    li.append(name, dl, open);
-    return li;
-  }));
+  const shown = list.slice(0, 30);
+  const names = new Set(shown.map((r) => r.name));
+  for (const [name, li] of recordingRows) {
+    if (!names.has(name)) { li.remove(); recordingRows.delete(name); }
+  }
+  let before = ul.firstChild;
+  for (const r of shown) {
+    let li = recordingRows.get(r.name);
+    if (!li) { li = recordingRow(r); recordingRows.set(r.name, li); }
+    li.querySelector(".name").title = `${r.name} · ${(r.size_bytes / 1e6).toFixed(1)} MB`;
+    if (li !== before) ul.insertBefore(li, before);
+    before = li.nextSibling;
+  }
+}
+
+function recordingRow(r) {
+  const li = document.createElement("li");
+  li.dataset.name = r.name;
+  const name = document.createElement("span");
+  name.className = "name";
+  name.textContent = r.name;
+  const dl = document.createElement("a");
+  dl.href = `/api/recordings/${encodeURIComponent(r.name)}`;
+  dl.textContent = "download";
+  const open = document.createElement("button");
+  open.textContent = "rerun";
+  open.onclick = async () => {
+    open.disabled = true;
+    try {
+      const v = await api("POST", `/api/recordings/${encodeURIComponent(r.name)}/viewer`);
+      window.open(v.url, "_blank", "noopener");
+      showError(null);
+    } catch (err) { showError(err); }
+    open.disabled = false;
+  };
+  li.append(name, dl, open);
+  return li;
 }
 
 async function refreshResults() {
-  try {
-    const r = await api("GET", "/api/results/latest");
-    $("result").textContent = `${r.name}\n${JSON.stringify(r.content, null, 1)}`;
-  } catch { $("result").textContent = "none yet (run `tract eval`)"; }
+  let r;
+  try { r = await api("GET", "/api/results/latest"); } catch { return; }
+  $("result").textContent = r ? `${r.name}\n${JSON.stringify(r.content, null, 1)}` : "none yet (run `tract eval`)";
 }
 
 async function poll() {

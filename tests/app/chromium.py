@@ -1,6 +1,7 @@
 """Debian's headless Chromium for the browser tests (NOTES.md, "Browser tests")."""
 
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import pytest
 
@@ -20,3 +21,36 @@ FLAGS = [
 needs_chromium = pytest.mark.skipif(
     not CHROMIUM.is_file(), reason="needs Debian's chromium (apt-get install chromium)"
 )
+
+
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+
+
+class PageGuard:
+    """Collects, from every page and frame of a browser context, console errors, uncaught page
+    errors and requests to any host that is not loopback; :meth:`check` fails the test on any."""
+
+    def __init__(self, context) -> None:
+        self.errors: list[str] = []
+        self.outside: list[str] = []
+        context.on("request", self._request)
+        for page in context.pages:
+            self.watch(page)
+        context.on("page", self.watch)
+
+    def watch(self, page) -> None:
+        page.on("console", self._console)
+        page.on("pageerror", lambda exc: self.errors.append(f"uncaught: {exc}"))
+
+    def _console(self, msg) -> None:
+        if msg.type == "error":
+            self.errors.append(f"{msg.text} ({msg.location})")
+
+    def _request(self, request) -> None:
+        url = urlsplit(request.url)
+        if url.scheme in ("http", "https", "ws", "wss") and url.hostname not in LOOPBACK:
+            self.outside.append(request.url)
+
+    def check(self) -> None:
+        assert not self.outside, f"requests left the machine: {self.outside}"
+        assert not self.errors, f"console errors: {self.errors}"

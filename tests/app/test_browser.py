@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from chromium import CHROMIUM, FLAGS, needs_chromium
-from standin_loop import make_stack
+from chromium import CHROMIUM, FLAGS, PageGuard, needs_chromium
+from standin_loop import make_stack, stand_in_factory
 
 from app.loops import Catalog, control_loop_factory
 
@@ -51,6 +51,7 @@ def test_dashboard_runs_and_plots_change(tmp_path):
                 headless=True,
                 viewport={"width": 1280, "height": 1000},
             )
+            guard = PageGuard(browser)
             page = browser.new_page()
             page.goto(stack.url)
             page.wait_for_function("document.getElementById('viser').src.length > 0")
@@ -87,6 +88,63 @@ def test_dashboard_runs_and_plots_change(tmp_path):
             page.screenshot(path=str(shot))
             (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
             shutil.copyfile(shot, ROOT / "docs" / "img" / "dashboard.png")
+            guard.check()
+            browser.close()
+    finally:
+        stack.close()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
+    """The autostarted run waits for the first page, ends with the evaluation's verdict in the
+    status, the recordings list keeps its elements, /docs renders offline, and nothing on any
+    page logs an error or asks a host that is not loopback."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    stack = make_stack(
+        tmp_path, stand_in_factory(time_limit=90)
+    )  # 3 s episodes: the circle never seats the tool
+    stack.autostart()
+    profile = tempfile.mkdtemp(prefix="tract-chromium-")
+    try:
+        time.sleep(1.0)
+        assert stack.session.status.state == "idle"  # nobody is watching yet
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch_persistent_context(
+                profile,
+                executable_path=str(CHROMIUM),
+                args=FLAGS,
+                headless=True,
+                viewport={"width": 1280, "height": 1000},
+            )
+            guard = PageGuard(browser)
+            page = browser.new_page()
+            page.goto(stack.url)
+            page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=120_000)
+            page.wait_for_function(
+                "document.getElementById('verdict').dataset.success === 'false'", timeout=120_000
+            )
+            verdict = page.inner_text("#verdict")
+            assert "failure" in verdict and "time limit" in verdict and "in its holder" in verdict, verdict
+            assert "P0" in verdict and "%" in verdict, verdict
+            api = stack.session.status.verdict
+            assert api is not None and api.end_reason == "time_limit" and api.ticks == 20
+            assert "ended" in page.inner_text("#status")
+
+            row = page.locator("#recording-list li").first
+            row.wait_for(timeout=30_000)
+            button = row.locator("button").element_handle()
+            page.wait_for_timeout(11_000)  # two refreshes of the list
+            assert button.evaluate("b => b.isConnected"), "the rerun button was replaced by a refresh"
+
+            page.click("#reset")  # a new run: the verdict of the last one goes
+            page.wait_for_function("document.getElementById('verdict').hidden", timeout=30_000)
+
+            docs = browser.new_page()
+            docs.goto(f"{stack.url}/docs")
+            docs.wait_for_selector(".swagger-ui .info .title", timeout=60_000)
+            assert "tract dashboard" in docs.inner_text(".swagger-ui .info .title")
+            docs.wait_for_selector("#operations-session-start_api_session_start_post", timeout=30_000)
+            guard.check()
             browser.close()
     finally:
         stack.close()
