@@ -52,6 +52,7 @@ from tract_core.review_store import (
     StaleVersion,
     Verdict,
 )
+from tract_core.teleop import TELEOP
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent.parent / "web_static"
@@ -83,6 +84,9 @@ class Trial:
     automated_success: bool | None
     facts: dict[str, Any]  # what unblinding reveals: the trials.parquet row, or the recording's name facts
     unreadable: str | None = None  # why the recording cannot be read, when it cannot
+    # listed by default: not a teleop demonstration, not a recording without a tick (a dashboard
+    # run reset before it ran); the reviewer asks for the others with ?all=true
+    offered: bool = True
 
 
 @dataclass(frozen=True)
@@ -183,7 +187,15 @@ class Catalog:
             if (f := _START_EVENT.search(text or "")) is not None:
                 friction = f["friction"]
                 break
-        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable)
+        offered = facts.get("variant") != TELEOP
+        if unreadable is None:
+            try:
+                offered &= not read_series(path, "wipe/completion").is_empty()  # logged every tick
+            except KeyError:
+                offered = False
+            except UNREADABLE as exc:
+                unreadable = unreadable_reason(exc, path)
+        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable, offered)
 
 
 def unreadable_reason(exc: Exception, path: Path) -> str:
@@ -614,9 +626,14 @@ def review_router(
         reviewed: Annotated[
             bool | None, Query(description="by this reviewer (by anyone if none given)")
         ] = None,
+        include_all: Annotated[
+            bool, Query(alias="all", description="also teleop demonstrations and recordings without a tick")
+        ] = False,
     ) -> list[TrialOut]:
         """Trials, in this reviewer's shuffled order when blinded, filtered by run, condition, reviewed."""
         runs, trials = catalog.scan()
+        if not include_all:
+            trials = {k: t for k, t in trials.items() if t.offered}
         ids = shuffled(trials, reviewer) if blinded else sorted(trials, key=lambda t: trials[t].key)
         ids = [
             t

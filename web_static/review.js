@@ -71,6 +71,7 @@ async function loadList() {
     run: $("filter-run").value,
     friction: $("filter-friction").value,
     reviewed: $("filter-reviewed").value,
+    all: $("filter-all").checked ? "true" : "",
   })}`);
   const conditions = $("filter-friction");
   for (const f of new Set(trials.map((t) => t.friction))) {
@@ -151,8 +152,20 @@ function togglePlay() {
 
 // -- annotation -------------------------------------------------------------------------------
 
+// null until the reviewer chose one: no verdict is preselected
 function radio(name) {
-  return document.querySelector(`#annotation input[name=${name}]:checked`).value;
+  const checked = document.querySelector(`#annotation input[name=${name}]:checked`);
+  return checked ? checked.value : null;
+}
+
+const VERDICT_FIELDS = { ambiguity: "phase ambiguity", stall: "stall", success: "full-sequence success" };
+
+// Submit stays disabled, and says what is missing, until every verdict field is chosen.
+function formComplete() {
+  const missing = Object.keys(VERDICT_FIELDS).filter((n) => radio(n) === null).map((n) => VERDICT_FIELDS[n]);
+  $("submit").disabled = missing.length > 0;
+  $("form-missing").textContent = missing.length ? `choose: ${missing.join(", ")}` : "";
+  return missing;
 }
 
 function setRadio(name, value) {
@@ -162,9 +175,8 @@ function setRadio(name, value) {
 function fillForm(a) {
   const f = $("annotation");
   f.reset();
-  const success = a ? a.success : state.trial.automated_success;
-  setRadio("success", success === false ? "no" : "yes");
   if (a) {
+    setRadio("success", a.success ? "yes" : "no");
     setRadio("ambiguity", a.ambiguity === null ? "nd" : a.ambiguity ? "yes" : "no");
     setRadio("stall", a.stall ? "yes" : "no");
     $("category").value = a.category || state.config.categories[0];
@@ -175,6 +187,7 @@ function fillForm(a) {
   $("submit").textContent = a ? `Submit version ${a.version + 1}` : "Submit";
   $("form-status").textContent = a ? `your version ${a.version} is kept` : "";
   episodeShown();
+  formComplete();
 }
 
 function episodeShown() {
@@ -182,6 +195,8 @@ function episodeShown() {
 }
 
 function formBody() {
+  const missing = formComplete();
+  if (missing.length) throw new Error(`choose a verdict for: ${missing.join(", ")}`);
   const amb = radio("ambiguity");
   const episode = amb === "yes"
     ? { category: $("category").value, start_s: parseFloat($("start_s").value), end_s: parseFloat($("end_s").value) }
@@ -354,7 +369,7 @@ $("who").addEventListener("submit", (ev) => {
   ev.preventDefault();
   useReviewer($("reviewer").value.trim()).then(() => showError(null)).catch(showError);
 });
-for (const id of ["filter-run", "filter-friction", "filter-reviewed"]) {
+for (const id of ["filter-run", "filter-friction", "filter-reviewed", "filter-all"]) {
   $(id).addEventListener("change", () => loadList().catch(showError));
 }
 $("scrub").addEventListener("input", () => seek(parseInt($("scrub").value, 10)));
@@ -362,7 +377,7 @@ $("prev").addEventListener("click", () => { stop(); seek(state.idx - 1); });
 $("next").addEventListener("click", () => { stop(); seek(state.idx + 1); });
 $("play").addEventListener("click", togglePlay);
 $("annotation").addEventListener("submit", submitAnnotation);
-$("annotation").addEventListener("change", episodeShown);
+$("annotation").addEventListener("change", () => { episodeShown(); formComplete(); });
 for (const b of document.querySelectorAll("[data-now]")) {
   b.addEventListener("click", () => { $(b.dataset.now).value = state.trial.times[state.idx].toFixed(2); });
 }

@@ -26,6 +26,7 @@ from test_review_data import (
 
 from app.rerun_viewer import RerunViewer
 from tract_core.eval.reviews import HUMAN, table_from_reviews
+from tract_core.rerun_log import RunRecorder
 from tract_core.review_store import NOTE_MAX
 
 N_TRIALS = len(EVAL_VARIANTS) * len(SEEDS) + 1
@@ -381,3 +382,15 @@ def test_a_recording_without_ticks_is_listed_as_unreadable(tmp_path):
     assert r.status_code == 503 and r.json()["detail"].endswith(broken[0]["unreadable"])
     assert client.get(f"/api/review/trials/{tid}/annotations", params={"reviewer": "ana"}).json() == []
     assert submit(client, tid).status_code == 503
+
+
+def test_teleop_and_empty_recordings_are_offered_only_when_asked(tmp_path):
+    results, recordings = make_review_dirs(tmp_path)
+    (recordings / "20260101-130000_teleop_0.rrd").write_bytes((recordings / DASHBOARD_FILE).read_bytes())
+    with RunRecorder(recordings / "20260101-130100_TF_2.rrd") as empty:  # reset before its first tick
+        empty.event("start TF seed=2 friction=nominal scene=fixed")
+    client = TestClient(review_app(results, recordings, tmp_path / "reviews.sqlite"))
+    assert len(trials(client)) == N_TRIALS
+    everything = trials(client, all="true")
+    assert len(everything) == N_TRIALS + 2
+    assert all(t["unreadable"] is None for t in everything)

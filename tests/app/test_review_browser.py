@@ -55,12 +55,21 @@ def test_review_in_the_browser_survives_a_restart(tmp_path):
             assert LEAK.search(page.inner_text("body")) is None  # blinded: nothing names the variant
             expect(page.locator("#unblinded")).to_be_hidden()
 
+            # no verdict is chosen for the reviewer, and Submit waits for all three
+            expect(page.locator("#annotation input[type=radio]:checked")).to_have_count(0)
+            expect(page.locator("#submit")).to_be_disabled()
+            expect(page.locator("#form-missing")).to_have_text(
+                "choose: phase ambiguity, stall, full-sequence success"
+            )
             page.check("input[name=ambiguity][value=yes]")
             page.select_option("#category", "delayed_transition")
             page.click("[data-now=start_s]")
             page.locator("#scrub").fill("35")
             page.click("[data-now=end_s]")
             page.check("input[name=stall][value=yes]")
+            expect(page.locator("#submit")).to_be_disabled()
+            page.check("input[name=success][value=no]")
+            expect(page.locator("#submit")).to_be_enabled()
             page.fill("#note", "gripper closed late")
             page.click("#submit")
             expect(page.locator("#history li")).to_have_count(1)
