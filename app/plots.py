@@ -23,6 +23,15 @@ from viser import uplot
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.telemetry import TickRecord
 
+# one line under each plot, for someone who has not read the paper
+CAPTIONS = {
+    "gamma": "Chance that the phase has switched by query j of the current chunk; red dot: the switch k_t.",
+    "phase": "Phase the policy proposes (orange) and the one the Manager accepted (blue); grey: the true "
+    "phase. P0 reach, P1 grasp, P2 carry, P3 wipe, P4 inspect, P5 return.",
+    "integrator": "How far the arm lags its command: s_t 0 keeps up, 1 stuck; ρ_t its response, "
+    "ẽ_t the error.",
+    "wipe": "Share of the dirt removed from the board so far.",
+}
 _FIELDS = ("t", "raw", "accepted", "oracle", "transition", "lineage", "s", "rho", "e_tilde", "wipe")
 _COL = {name: i for i, name in enumerate(_FIELDS)}
 
@@ -55,6 +64,7 @@ class PlotPanel:
         x = np.zeros(1)
         nan = np.full(1, np.nan)
         fixed = {"x": uplot.Scale(time=False, auto=True)}
+        self.captions: dict[str, viser.GuiMarkdownHandle] = {}
         style = {"height": c.height, "padding": (12, 12, 0, 0)}  # room for the top y label
         phases = tuple(float(p) for p in range(graph.num_phases))
         self.gamma = gui.add_uplot(
@@ -68,6 +78,7 @@ class PlotPanel:
             scales={**fixed, "y": uplot.Scale(range=(0.0, 1.05))},
             **style,
         )
+        self.captions["gamma"] = gui.add_markdown(CAPTIONS["gamma"])
         self.phase = gui.add_uplot(
             (x, nan, nan, nan, nan, nan),
             (
@@ -86,6 +97,7 @@ class PlotPanel:
             ),
             **style,
         )
+        self.captions["phase"] = gui.add_markdown(CAPTIONS["phase"])
         self.integrator = gui.add_uplot(
             (x, nan, nan, nan),
             (
@@ -98,6 +110,7 @@ class PlotPanel:
             scales={**fixed, "y": uplot.Scale(range=(0.0, 1.05))},
             **style,
         )
+        self.captions["integrator"] = gui.add_markdown(CAPTIONS["integrator"])
         self.wipe = gui.add_uplot(
             (x, nan),
             (uplot.Series(label="t [s]"), uplot.Series(label="wiped [%]", stroke="#17becf", width=2)),
@@ -105,6 +118,7 @@ class PlotPanel:
             scales={**fixed, "y": uplot.Scale(range=(0.0, 100.0))},
             **style,
         )
+        self.captions["wipe"] = gui.add_markdown(CAPTIONS["wipe"])
 
     def clear(self) -> None:
         self._buf[:] = np.nan

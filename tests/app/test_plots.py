@@ -81,3 +81,10 @@ def test_variant_without_phases_plots_gaps(server):
     panel.refresh(force=True)
     t, s, *_ = panel.integrator.data
     assert np.isfinite(t).all() and np.isnan(s).all()  # never a NaN time: it would stick in uPlot's x scale
+
+
+def test_each_plot_has_a_one_line_explanation(server):
+    panel = PlotPanel(server.gui, PlotConfig(horizon=H))
+    assert set(panel.captions) == {"gamma", "phase", "integrator", "wipe"}
+    phase = panel.captions["phase"].content
+    assert all(f"P{i}" in phase for i in range(6)) and "\n" not in phase
