@@ -14,6 +14,7 @@ import httpx
 import psutil
 import pytest
 from fastapi.testclient import TestClient
+from standin_loop import stand_in_factory
 from test_review_data import serve
 
 from app.loops import Catalog, control_loop_factory
@@ -301,3 +302,23 @@ def test_an_oversized_body_is_refused_before_it_is_read(client):
             chunked = http.post("/api/session/start", content=iter([b" " * 50_000] * 3))
             assert chunked.status_code == 413  # no Content-Length: counted as it arrives
             assert http.put("/api/session/speed", json={"speed": "max"}).status_code == 200
+
+
+def test_a_run_that_ended_carries_its_verdict(tmp_path):
+    session = Session(stand_in_factory(time_limit=5), SessionConfig(recordings=tmp_path / "recordings"))
+    app = create_app(session, Catalog(dirs=(tmp_path / "checkpoints",)), viser_port=8080, results=tmp_path)
+    try:
+        with TestClient(app) as client:
+            assert client.get("/api/session").json()["verdict"] is None
+            client.post("/api/session/start", json={"seed": 1})
+            deadline = time.monotonic() + 300.0  # a bound for a loaded machine
+            while (st := client.get("/api/session").json())["state"] == "running":
+                assert time.monotonic() < deadline
+                time.sleep(0.1)
+            v = st["verdict"]
+            assert st["state"] == "ended" and v["success"] is False and v["end_reason"] == "time_limit"
+            assert v["phases"] == ["P0"] and v["tool_seated"] is True and v["wipe_completion"] == 0.0
+            assert v["summary"] == "failure · time limit · wiped 0.0 % · P0 · 0.2 s"
+    finally:
+        session.close()
+        app.state.viewer.close()
