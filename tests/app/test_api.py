@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import threading
 import time
@@ -13,6 +14,7 @@ import httpx
 import psutil
 import pytest
 from fastapi.testclient import TestClient
+from standin_loop import stand_in_factory
 from test_review_data import serve
 
 from app.loops import Catalog, control_loop_factory
@@ -75,13 +77,32 @@ def test_openapi_documents_every_endpoint(client):
         ("post", "/api/recordings/..%2Fpyproject.toml/viewer", None, 404, "not found"),
         ("get", "/api/recordings/..pyproject.toml", None, 404, "no recording"),
         ("get", "/api/recordings/missing.rrd", None, 404, "no recording"),
-        ("get", "/api/results/latest", None, 404, "no results"),
     ],
 )
 def test_bad_input_gets_a_clear_4xx(client, method, path, body, status, words):
     r = client.request(method.upper(), path, json=body)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
+
+
+def test_no_result_yet_is_null_not_an_error(client):
+    r = client.get("/api/results/latest")
+    assert r.status_code == 200 and r.json() is None
+
+
+def test_docs_and_favicon_are_served_from_this_machine(client):
+    """/docs and /redoc load their scripts and styles from this server, never a CDN."""
+    for page in ("/docs", "/redoc"):
+        html = client.get(page).text
+        assets = re.findall(r'(?:src|href)="([^"]+)"', html)
+        assert assets, html
+        for url in assets:
+            assert url.startswith("/"), (page, url)
+            assert client.get(url).status_code == 200, url
+        assert "https://" not in html and "fonts.googleapis" not in html, page
+    assert "validatorUrl" in client.get("/docs").text  # no badge asking validator.swagger.io
+    icon = client.get("/favicon.ico")
+    assert icon.status_code == 200 and icon.headers["content-type"].startswith("image/svg")
 
 
 def test_malformed_json_is_422(client):
@@ -281,3 +302,23 @@ def test_an_oversized_body_is_refused_before_it_is_read(client):
             chunked = http.post("/api/session/start", content=iter([b" " * 50_000] * 3))
             assert chunked.status_code == 413  # no Content-Length: counted as it arrives
             assert http.put("/api/session/speed", json={"speed": "max"}).status_code == 200
+
+
+def test_a_run_that_ended_carries_its_verdict(tmp_path):
+    session = Session(stand_in_factory(time_limit=5), SessionConfig(recordings=tmp_path / "recordings"))
+    app = create_app(session, Catalog(dirs=(tmp_path / "checkpoints",)), viser_port=8080, results=tmp_path)
+    try:
+        with TestClient(app) as client:
+            assert client.get("/api/session").json()["verdict"] is None
+            client.post("/api/session/start", json={"seed": 1})
+            deadline = time.monotonic() + 300.0  # a bound for a loaded machine
+            while (st := client.get("/api/session").json())["state"] == "running":
+                assert time.monotonic() < deadline
+                time.sleep(0.1)
+            v = st["verdict"]
+            assert st["state"] == "ended" and v["success"] is False and v["end_reason"] == "time_limit"
+            assert v["phases"] == ["P0"] and v["tool_seated"] is True and v["wipe_completion"] == 0.0
+            assert v["summary"] == "failure · time limit · wiped 0.0 % · P0 · 0.2 s"
+    finally:
+        session.close()
+        app.state.viewer.close()
