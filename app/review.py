@@ -177,10 +177,18 @@ class Catalog:
     def _recording(self, path: Path, run_id: str) -> Trial:
         recorder = self.live(path) if self.live is not None else None
         if recorder is not None:
-            return self._recording_trial(path, run_id, lambda _: recorder.sent_events("run"))
-        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events))
+            return self._recording_trial(
+                path, run_id, lambda _: recorder.sent_events("run"), lambda _: not recorder.empty
+            )
+        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events, _ticked))
 
-    def _recording_trial(self, path: Path, run_id: str, events_of: Callable[[Path], list[str]]) -> Trial:
+    def _recording_trial(
+        self,
+        path: Path,
+        run_id: str,
+        events_of: Callable[[Path], list[str]],
+        ticked: Callable[[Path], bool],
+    ) -> Trial:
         key = f"recording:{path.name}"
         m = _DASHBOARD_FILE.match(path.name)
         facts: dict[str, Any] = {"recording": path.name}
@@ -201,7 +209,7 @@ class Catalog:
         offered = facts.get("variant") != TELEOP
         if unreadable is None:
             try:
-                offered &= not read_series(path, "wipe/completion").is_empty()  # logged every tick
+                offered &= ticked(path)
             except KeyError:
                 offered = False
             except UNREADABLE as exc:
@@ -211,6 +219,11 @@ class Catalog:
 
 def _run_events(path: Path) -> list[str]:
     return read_series(path, "events/run")["text"].explode().to_list()
+
+
+def _ticked(path: Path) -> bool:
+    """Whether the recording logged a tick (wipe completion is logged on every one)."""
+    return not read_series(path, "wipe/completion").is_empty()
 
 
 def unreadable_reason(exc: Exception, path: Path) -> str:
