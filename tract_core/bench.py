@@ -30,6 +30,7 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
     ),
     "eval": ("tract_core.eval.bench", "bench_eval", "eval trials per hour, 6 variants, 2 workers"),
     "serve": ("app.bench", "bench_serve", "dashboard ticks/s, per-tick scene/plot/rerun cost, click latency"),
+    "soak": ("app.soak", "bench_soak", "a real tract serve polled like the page for --minutes: RSS, errors"),
     "expert": ("tract_core.bench", "bench_expert", "scripted expert per friction and scene (docs/task.md)"),
     "holder": ("tract_core.bench", "bench_holder", "lead-in check: release 2 cm off, seated? (docs/task.md)"),
     "visibility": ("tract_core.bench", "bench_visibility", "residual-dirt pixels per view (docs/task.md)"),
@@ -47,6 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--friction", default="nominal", choices=("nominal", "perturbed"))
     parser.add_argument("--seeds", type=int, default=None, help="seeds SEED..SEED+N-1 (world checks)")
     parser.add_argument("--workers", type=int, default=1, help="processes (world checks)")
+    parser.add_argument("--minutes", type=float, default=8.0, help="duration (soak)")
 
 
 def run(args: argparse.Namespace) -> int:
