@@ -273,8 +273,6 @@ class Session:
             end = None
             if self._judge is not None:
                 end = self._judge.update(rec, loop.done, loop.done_reason, loop.info)
-            elif loop.done:
-                end = loop.done_reason or "episode finished"
             t2 = time.perf_counter()
             costs.add("judge", t2 - t1)
             t1 = t2
@@ -293,6 +291,8 @@ class Session:
             for listener in self._listeners:
                 listener.tick(loop, rec)
             costs.add("listeners", time.perf_counter() - t1)
+            if end is None and loop.done:  # an unjudged run, or one a listener ended (teleop's idle timeout)
+                end = loop.done_reason or "episode finished"
             costs.ticks += 1
         except Exception as exc:
             self._finish(State.FAILED, f"{type(exc).__name__}: {exc}")

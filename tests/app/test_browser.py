@@ -100,9 +100,8 @@ def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
     status, the recordings list keeps its elements, /docs renders offline, and nothing on any
     page logs an error or asks a host that is not loopback."""
     sync_api = pytest.importorskip("playwright.sync_api")
-    stack = make_stack(
-        tmp_path, stand_in_factory(time_limit=90)
-    )  # 3 s episodes: the circle never seats the tool
+    ticks = 90  # 3 s episodes: the circle never seats the tool
+    stack = make_stack(tmp_path, stand_in_factory(time_limit=ticks))
     stack.autostart()
     profile = tempfile.mkdtemp(prefix="tract-chromium-")
     try:
@@ -127,7 +126,7 @@ def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
             assert "failure" in verdict and "time limit" in verdict and "in its holder" in verdict, verdict
             assert "P0" in verdict and "%" in verdict, verdict
             api = stack.session.status.verdict
-            assert api is not None and api.end_reason == "time_limit" and api.ticks == 20
+            assert api is not None and api.end_reason == "time_limit" and api.ticks == ticks
             assert "ended" in page.inner_text("#status")
 
             row = page.locator("#recording-list li").first

@@ -57,6 +57,7 @@ def test_the_run_scene_reaches_the_env_and_the_recording(tmp_path):
         assert s.status.run.scene == "randomized"  # tract serve --scene, before any run started
         first = s.reset()  # the session's settings
         assert first.run.scene == "randomized" and loops[-1].info["scene"] == "randomized"
+        s.step(1)  # a recording without a tick is deleted at the next reset
         st = s.reset(replace(first.run, scene="fixed"))
         assert st.run.scene == "fixed" and loops[-1].info["scene"] == "fixed" and len(loops) == 1
     finally:
@@ -162,10 +163,10 @@ def test_a_run_ends_with_the_evaluations_verdict(tmp_path):
 
 
 def test_reset_discards_an_empty_recording(session):
-    first = session.start(RunConfig(variant="TF", seed=1), paused=True).recording
+    session.start(RunConfig(variant="TF", seed=1), paused=True)
     second = session.reset().recording
     folder = session.config.recordings
-    assert not (folder / first).exists() and (folder / second).exists()
+    assert sorted(p.name for p in folder.glob("*.rrd")) == [second]  # the first held no tick
     session.step(2)
     session.reset()
     assert (folder / second).exists()  # it holds two ticks
