@@ -39,7 +39,7 @@ from app.paths import inside
 from app.rerun_viewer import RerunViewer
 from tract_core.eval.outputs import TRIALS
 from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
-from tract_core.rerun_log import RunRecorder, SentImages, read_series
+from tract_core.rerun_log import RunRecorder, SentImages, read_entities, read_series
 from tract_core.review_store import (
     CATEGORIES,
     ID_LENGTH,
@@ -177,18 +177,14 @@ class Catalog:
     def _recording(self, path: Path, run_id: str) -> Trial:
         recorder = self.live(path) if self.live is not None else None
         if recorder is not None:
-            return self._recording_trial(
-                path, run_id, lambda _: recorder.sent_events("run"), lambda _: not recorder.empty
-            )
-        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events, _ticked))
+            events = recorder.sent_events("run")
+            return self._recording_trial(path, run_id, lambda _: (events, not recorder.empty))
+        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events))
 
     def _recording_trial(
-        self,
-        path: Path,
-        run_id: str,
-        events_of: Callable[[Path], list[str]],
-        ticked: Callable[[Path], bool],
+        self, path: Path, run_id: str, describe: Callable[[Path], tuple[list[str], bool]]
     ) -> Trial:
+        """``describe`` gives the run's events and whether it logged a tick."""
         key = f"recording:{path.name}"
         m = _DASHBOARD_FILE.match(path.name)
         facts: dict[str, Any] = {"recording": path.name}
@@ -196,34 +192,25 @@ class Catalog:
             facts |= {"variant": m["variant"], "seed": int(m["seed"])}
         friction, unreadable = "unknown", None
         try:
-            events = events_of(path)
-        except KeyError:  # a recording that has not logged its start event (yet)
-            events = []
+            events, ticked = describe(path)
         except UNREADABLE as exc:  # listed as unreadable, with the reason; the player answers 503
             log.warning("%s: %s", path, exc)
-            events, unreadable = [], unreadable_reason(exc, path)
+            events, ticked, unreadable = [], False, unreadable_reason(exc, path)
         for text in events:
             if (f := _START_EVENT.search(text or "")) is not None:
                 friction = f["friction"]
                 break
-        offered = facts.get("variant") != TELEOP
-        if unreadable is None:
-            try:
-                offered &= ticked(path)
-            except KeyError:
-                offered = False
-            except UNREADABLE as exc:
-                unreadable = unreadable_reason(exc, path)
+        # a teleop demonstration, or a recording without a tick, is listed only with ?all=true
+        offered = facts.get("variant") != TELEOP and (ticked or unreadable is not None)
         return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable, offered)
 
 
-def _run_events(path: Path) -> list[str]:
-    return read_series(path, "events/run")["text"].explode().to_list()
-
-
-def _ticked(path: Path) -> bool:
-    """Whether the recording logged a tick (wipe completion is logged on every one)."""
-    return not read_series(path, "wipe/completion").is_empty()
+def _run_events(path: Path) -> tuple[list[str], bool]:
+    """The run's events (none before its start event) and whether it logged a tick (wipe completion
+    is logged on every one), from one decode of the file."""
+    found = read_entities(path, ["events/run", "wipe/completion"])
+    events = found["events/run"]["text"].explode().to_list() if "events/run" in found else []
+    return events, "wipe/completion" in found and not found["wipe/completion"].is_empty()
 
 
 def unreadable_reason(exc: Exception, path: Path) -> str:

@@ -351,14 +351,25 @@ def read_series(path: str | Path, entity: str, index: str = "tick") -> pl.DataFr
     last field (``scalars``, ``text``, ``level``, ...). Components are lists, one per row (a
     ``Scalars`` of one value is a one-element list; ``route/gamma`` holds H values).
     """
+    found = read_entities(path, [entity], index)
+    if entity not in found:
+        raise KeyError(f"{path}: no entity {'/' + entity.strip('/')!r}")
+    return found[entity]
+
+
+def read_entities(path: str | Path, entities: list[str], index: str = "tick") -> dict[str, pl.DataFrame]:
+    """Several entities of a recording from one decode of the file, as :func:`read_series` gives
+    each; an entity the recording does not hold is left out."""
     from rerun.chunk import RrdReader  # needs datafusion (rerun-sdk[catalog])
 
-    entity_path = "/" + entity.strip("/")
     store = RrdReader(str(path)).stream().collect()
-    df = store.reader(index=index, contents=entity_path).to_polars()
-    prefix = f"{entity_path}:"
-    components = [c for c in df.columns if c.startswith(prefix)]
-    if not components:
-        raise KeyError(f"{path}: no entity {entity_path!r}")
-    timelines = [c for c in ("tick", "sim_time") if c in df.columns]
-    return df.select(*timelines, *[pl.col(c).alias(c.rsplit(":", 1)[-1]) for c in components])
+    out = {}
+    for entity in entities:
+        entity_path = "/" + entity.strip("/")
+        df = store.reader(index=index, contents=entity_path).to_polars()
+        prefix = f"{entity_path}:"
+        components = [c for c in df.columns if c.startswith(prefix)]
+        if components:
+            timelines = [c for c in ("tick", "sim_time") if c in df.columns]
+            out[entity] = df.select(*timelines, *[pl.col(c).alias(c.rsplit(":", 1)[-1]) for c in components])
+    return out

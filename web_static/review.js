@@ -158,11 +158,11 @@ function radio(name) {
   return checked ? checked.value : null;
 }
 
-const VERDICT_FIELDS = { ambiguity: "phase ambiguity", stall: "stall", success: "full-sequence success" };
+const VERDICT_QUESTIONS = { ambiguity: "phase ambiguity", stall: "stall", success: "full-sequence success" };
 
 // Submit stays disabled, and says what is missing, until every verdict field is chosen.
 function formComplete() {
-  const missing = Object.keys(VERDICT_FIELDS).filter((n) => radio(n) === null).map((n) => VERDICT_FIELDS[n]);
+  const missing = Object.keys(VERDICT_QUESTIONS).filter((n) => radio(n) === null).map((n) => VERDICT_QUESTIONS[n]);
   $("submit").disabled = missing.length > 0;
   $("form-missing").textContent = missing.length ? `choose: ${missing.join(", ")}` : "";
   return missing;
