@@ -41,6 +41,7 @@ class PlotConfig:
     horizon: int = 30  # H
     capacity: int = 1800  # ticks kept (60 s at 30 Hz: one full episode)
     window: int = 600  # ticks shown by the time plots (20 s)
+    tick_hz: float = 30.0  # control rate: an empty plot spans ``window`` ticks of it
     hz: float = 20.0  # refresh rate cap
     height: int = 130  # [px] per plot
 
@@ -179,12 +180,13 @@ class PlotPanel:
         return True
 
     def _ordered(self) -> np.ndarray:
-        """Buffered rows oldest first; one row at t = 0 when empty (a NaN x would stick in uPlot's
-        x scale and blank the plot for good)."""
+        """Buffered rows oldest first. Empty (a new run, a Reset): two rows without values at t = 0
+        and at the window's length, so the x scale restarts at 0 instead of keeping the last run's
+        range; never a NaN x, which would stick in uPlot's x scale and blank the plot for good."""
         cap = self.config.capacity
         if self._n == 0:
-            empty = np.full((1, len(_FIELDS)), np.nan)
-            empty[0, _COL["t"]] = 0.0
+            empty = np.full((2, len(_FIELDS)), np.nan)
+            empty[:, _COL["t"]] = (0.0, self.config.window / self.config.tick_hz)
             return empty
         if self._n <= cap:
             return self._buf[: self._n]

@@ -83,6 +83,20 @@ def test_variant_without_phases_plots_gaps(server):
     assert np.isfinite(t).all() and np.isnan(s).all()  # never a NaN time: it would stick in uPlot's x scale
 
 
+def test_a_cleared_panel_starts_its_time_axis_again_at_zero(server):
+    """After a Reset the x range is 0 .. the window (20 s), not the last run's."""
+    panel = PlotPanel(server.gui, PlotConfig(horizon=H, window=600))
+    for t in range(900, 960):
+        panel.push(record(t))
+    panel.refresh(force=True)
+    assert panel.phase.data[0][0] == pytest.approx(900 / 30)
+    panel.clear()
+    panel.refresh(force=True)
+    for plot in (panel.phase, panel.integrator, panel.wipe):
+        t, *values = plot.data
+        assert list(t) == [0.0, 20.0] and all(np.isnan(v).all() for v in values)
+
+
 def test_each_plot_has_a_one_line_explanation(server):
     panel = PlotPanel(server.gui, PlotConfig(horizon=H))
     assert set(panel.captions) == {"gamma", "phase", "integrator", "wipe"}
