@@ -17,6 +17,7 @@ from chromium import CHROMIUM, FLAGS, PageGuard, needs_chromium
 from standin_loop import make_stack, stand_in_factory
 
 from app.loops import Catalog, control_loop_factory
+from app.session import Speed
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -83,6 +84,15 @@ def test_dashboard_runs_and_plots_change(tmp_path):
                 "#status"
             )
             assert page.locator("#error").is_hidden()
+            # to the end of the run at full speed: the README's screenshot shows a finished run
+            # with its verdict (the shipped T_F on the default seed 0 succeeds)
+            stack.session.set_speed(Speed.MAX)
+            page.wait_for_function("document.getElementById('verdict').dataset.success", timeout=600_000)
+            assert page.locator("#verdict").is_visible()
+            if shipped:
+                assert page.locator("#verdict").get_attribute("data-success") == "true", page.inner_text(
+                    "#verdict"
+                )
             shot = ROOT / "artifacts" / "dashboard.png"
             shot.parent.mkdir(exist_ok=True)
             page.screenshot(path=str(shot))
