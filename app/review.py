@@ -19,15 +19,9 @@ from __future__ import annotations
 import io
 import logging
 import math
-import re
-import threading
-from collections import OrderedDict
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import numpy as np
 import polars as pl
 from fastapi import APIRouter, Body, HTTPException, Query, Response
 from fastapi import Path as PathParam
@@ -35,11 +29,11 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.contract import Route, errors
-from app.paths import inside
 from app.rerun_viewer import RerunViewer
-from tract_core.eval.outputs import TRIALS
-from tract_core.eval.reviews import load_trials, table_from_reviews, trial_key
-from tract_core.rerun_log import RunRecorder, SentImages, read_entities, read_series
+from app.review_catalog import UNREADABLE, Catalog, LiveRecording, Run, Trial, unreadable_reason
+from app.review_frames import FrameCache, View
+from tract_core.eval.reviews import table_from_reviews, trial_key
+from tract_core.rerun_log import read_series
 from tract_core.review_store import (
     CATEGORIES,
     ID_LENGTH,
@@ -51,16 +45,9 @@ from tract_core.review_store import (
     StaleVersion,
     Verdict,
 )
-from tract_core.teleop import TELEOP
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent.parent / "web_static"
-RECORDINGS = "recordings"  # the dashboard's run name
-_DASHBOARD_FILE = re.compile(r"^\d{8}-\d{6}_(?P<variant>[A-Za-z0-9]+)_(?P<seed>\d+)(?:-\d+)?\.rrd$")
-_START_EVENT = re.compile(r"friction=(?P<friction>[a-z]+)")
-# what rerun's reader raises on a file it cannot read: truncated, still growing (no tick index before
-# the first batch of ticks is written), killed before its footer, or not an .rrd at all
-UNREADABLE = (RuntimeError, ValueError, OSError)
 
 TrialId = Annotated[str, PathParam(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque trial id")]
 RunId = Annotated[str | None, Query(pattern=f"^[0-9a-f]{{{ID_LENGTH}}}$", description="opaque run id")]
@@ -68,260 +55,6 @@ ReviewerQ = Annotated[
     str | None, Query(pattern=REVIEWER_PATTERN, description="who is asking (blinding is per reviewer)")
 ]
 ViewName = Annotated[str, PathParam(pattern=r"^[a-z0-9_]{1,32}$")]
-# the recorder writing a recording now, if it is this process's live run (see Session.live_recording)
-LiveRecording = Callable[[Path], RunRecorder | None]
-
-
-# -- catalog -------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Trial:
-    id: str  # opaque, public
-    key: str  # the review store's key (names the variant: never sent while blinded)
-    run_id: str
-    friction: str
-    recording: Path
-    automated_success: bool | None
-    facts: dict[str, Any]  # what unblinding reveals: the trials.parquet row, or the recording's name facts
-    unreadable: str | None = None  # why the recording cannot be read, when it cannot
-    # listed by default: not a teleop demonstration, not a recording without a tick (a dashboard
-    # run reset before it ran); the reviewer asks for the others with ?all=true
-    offered: bool = True
-
-
-@dataclass(frozen=True)
-class Run:
-    id: str
-    name: str  # directory relative to the results root, or "recordings"
-    kind: Literal["eval", "recordings"]
-    path: Path
-    modified: float
-    trials: tuple[str, ...] = ()
-
-
-class Catalog:
-    """Scans the results and recordings directories on every call; parsed files are cached by mtime,
-    and the live run's recording is described from its recorder (its mtime changes every second)."""
-
-    def __init__(
-        self, results: Path, recordings: Path, store: ReviewStore, live: LiveRecording | None = None
-    ) -> None:
-        self.results, self.recordings, self.store = Path(results), Path(recordings), store
-        self.live = live
-        self._cache: dict[Path, tuple[int, Any]] = {}
-        self._lock = threading.Lock()
-
-    def _cached(self, path: Path, parse: Callable[[Path], Any]) -> Any:
-        mtime = path.stat().st_mtime_ns
-        with self._lock:
-            hit = self._cache.get(path)
-        if hit is not None and hit[0] == mtime:
-            return hit[1]
-        value = parse(path)
-        with self._lock:
-            self._cache[path] = (mtime, value)
-        return value
-
-    def scan(self) -> tuple[list[Run], dict[str, Trial]]:
-        """Every run and every reviewable trial (one with a recording), by opaque id."""
-        runs: list[Run] = []
-        trials: dict[str, Trial] = {}
-        seen: set[str] = set()
-        for parquet in sorted(self.results.rglob(TRIALS)) if self.results.is_dir() else []:
-            if inside(self.results, parquet.relative_to(self.results)) is None:
-                continue  # a symlink out of the results directory
-            run_dir = parquet.parent
-            name = run_dir.resolve().name  # part of every trial key, see trial_key
-            if name in seen:
-                log.warning("skipping %s: another run directory is also named %r", run_dir, name)
-                continue
-            seen.add(name)
-            run_id = self.store.opaque(f"run:{name}")
-            try:
-                found = self._cached(parquet, lambda p, r=run_id: self._eval_trials(p, r))
-            except (OSError, pl.exceptions.PolarsError) as exc:  # being written, or truncated by a kill
-                log.warning("skipping %s: %s", parquet, exc)
-                continue
-            label = str(run_dir.relative_to(self.results)) if run_dir != self.results else name
-            runs.append(
-                Run(run_id, label, "eval", run_dir, parquet.stat().st_mtime, tuple(t.id for t in found))
-            )
-            trials |= {t.id: t for t in found}
-        listed = sorted(self.recordings.glob("*.rrd")) if self.recordings.is_dir() else []
-        files = [p for p in listed if (q := inside(self.recordings, p.name)) is not None and q.is_file()]
-        if files:
-            run_id = self.store.opaque(f"run:{RECORDINGS}")
-            found = [self._recording(p, run_id) for p in files]
-            newest = max(p.stat().st_mtime for p in files)
-            runs.append(
-                Run(run_id, RECORDINGS, "recordings", self.recordings, newest, tuple(t.id for t in found))
-            )
-            trials |= {t.id: t for t in found}
-        return runs, trials
-
-    def _eval_trials(self, parquet: Path, run_id: str) -> list[Trial]:
-        run_dir = parquet.parent
-        out = []
-        for row in load_trials(run_dir).iter_rows(named=True):
-            rec = inside(run_dir, row["recording"]) if row["recording"] else None
-            if rec is None or not rec.is_file():
-                continue  # run with --no-record (nothing to watch), or a path out of its run directory
-            key = trial_key(run_dir, row["trial_id"])
-            facts = {"run": run_dir.name, **row}
-            out.append(
-                Trial(self.store.opaque(key), key, run_id, row["friction"], rec, row["success"], facts)
-            )
-        return out
-
-    def _recording(self, path: Path, run_id: str) -> Trial:
-        recorder = self.live(path) if self.live is not None else None
-        if recorder is not None:
-            events = recorder.sent_events("run")
-            return self._recording_trial(path, run_id, lambda _: (events, not recorder.empty))
-        return self._cached(path, lambda p: self._recording_trial(p, run_id, _run_events))
-
-    def _recording_trial(
-        self, path: Path, run_id: str, describe: Callable[[Path], tuple[list[str], bool]]
-    ) -> Trial:
-        """``describe`` gives the run's events and whether it logged a tick."""
-        key = f"recording:{path.name}"
-        m = _DASHBOARD_FILE.match(path.name)
-        facts: dict[str, Any] = {"recording": path.name}
-        if m:
-            facts |= {"variant": m["variant"], "seed": int(m["seed"])}
-        friction, unreadable = "unknown", None
-        try:
-            events, ticked = describe(path)
-        except UNREADABLE as exc:  # listed as unreadable, with the reason; the player answers 503
-            log.warning("%s: %s", path, exc)
-            events, ticked, unreadable = [], False, unreadable_reason(exc, path)
-        for text in events:
-            if (f := _START_EVENT.search(text or "")) is not None:
-                friction = f["friction"]
-                break
-        # a teleop demonstration, or a recording without a tick, is listed only with ?all=true
-        offered = facts.get("variant") != TELEOP and (ticked or unreadable is not None)
-        return Trial(self.store.opaque(key), key, run_id, friction, path, None, facts, unreadable, offered)
-
-
-def _run_events(path: Path) -> tuple[list[str], bool]:
-    """The run's events (none before its start event) and whether it logged a tick (wipe completion
-    is logged on every one), from one decode of the file."""
-    found = read_entities(path, ["events/run", "wipe/completion"])
-    events = found["events/run"]["text"].explode().to_list() if "events/run" in found else []
-    return events, "wipe/completion" in found and not found["wipe/completion"].is_empty()
-
-
-def unreadable_reason(exc: Exception, path: Path) -> str:
-    """The reader's message without the file's path or name (they may name the variant)."""
-    text = str(exc).replace(str(path), "the file").replace(path.name, "the file")
-    return f"its recording cannot be read: {text}"
-
-
-# -- recordings: frames and telemetry ------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class View:
-    ticks: np.ndarray  # int[N], increasing
-    times: np.ndarray  # float[N] sim time [s]
-    offsets: np.ndarray  # int[N+1] into data
-    data: bytes  # the N encoded images back to back
-    media_type: str
-
-    @property
-    def duration_s(self) -> float:
-        """Time of the last image plus one logging interval."""
-        dt = float(np.median(np.diff(self.times))) if len(self.times) > 1 else 0.0
-        return float(self.times[-1]) + dt
-
-    def at(self, tick: int) -> bytes | None:
-        """The latest image logged at or before ``tick``."""
-        i = int(np.searchsorted(self.ticks, tick, side="right")) - 1
-        return None if i < 0 else self.data[self.offsets[i] : self.offsets[i + 1]]
-
-
-def read_views(path: Path) -> dict[str, View]:
-    """Every image entity of a recording (``camera/<name>`` first, then ``board``), by view name.
-
-    One query over all of them: :func:`read_series` would re-read the file once per entity.
-    """
-    from rerun.chunk import RrdReader  # needs datafusion (rerun-sdk[catalog])
-
-    store = RrdReader(str(path)).stream().collect()
-    cols = store.schema().component_columns()
-    entities = {c.entity_path for c in cols if c.archetype.endswith("EncodedImage") and not c.is_static}
-    ordered = _view_order(entities)
-    if not ordered:
-        return {}
-    df = store.reader(index="tick", contents=ordered).to_polars().sort("tick")
-    views = {}
-    for entity in ordered:
-        rows = df.filter(pl.col(f"{entity}:EncodedImage:blob").is_not_null())
-        blobs = rows[f"{entity}:EncodedImage:blob"].list.first()
-        data = blobs.explode().to_numpy().astype(np.uint8).tobytes()
-        offsets = np.concatenate([[0], np.cumsum(blobs.list.len().to_numpy(), dtype=np.int64)])
-        times = rows["sim_time"].dt.total_nanoseconds().to_numpy() / 1e9
-        media = rows[f"{entity}:EncodedImage:media_type"].list.first()[0]
-        views[_view_name(entity)] = View(rows["tick"].to_numpy(), times, offsets, data, media)
-    return views
-
-
-def sent_views(sent: dict[str, SentImages]) -> dict[str, View]:
-    """:func:`read_views` of a live recording, from what its recorder has sent: the same views, with
-    no read of the file."""
-    by_path = {"/" + entity.strip("/"): images for entity, images in sent.items()}
-    views = {}
-    for entity in _view_order(set(by_path)):
-        images = by_path[entity]
-        offsets = np.concatenate([[0], np.cumsum([len(b) for b in images.blobs], dtype=np.int64)])
-        views[_view_name(entity)] = View(
-            images.ticks, images.times_ns / 1e9, offsets, b"".join(images.blobs), images.media_type
-        )
-    return views
-
-
-def _view_order(entities: set[str]) -> list[str]:
-    cams = sorted(e for e in entities if e.startswith("/camera/"))
-    return cams + sorted(entities - set(cams))
-
-
-def _view_name(entity: str) -> str:
-    return entity.strip("/").removeprefix("camera/")
-
-
-class FrameCache:
-    """Decoded recordings, least recently used first out. A finished recording is decoded once (per
-    mtime); the live one is built from its recorder's images each time more were sent, never read
-    back from the file."""
-
-    def __init__(self, size: int = 4, live: LiveRecording | None = None) -> None:
-        self.size, self.live = size, live
-        self._items: OrderedDict[tuple[Path, str, int], dict[str, View]] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def views(self, path: Path) -> dict[str, View]:
-        recorder = self.live(path) if self.live is not None else None
-        if recorder is not None:
-            sent = recorder.sent_images()
-            return self._get(
-                (path, "live", sum(len(s.ticks) for s in sent.values())), lambda: sent_views(sent)
-            )
-        return self._get((path, "file", path.stat().st_mtime_ns), lambda: read_views(path))
-
-    def _get(self, key: tuple[Path, str, int], make: Callable[[], dict[str, View]]) -> dict[str, View]:
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        views = make()
-        with self._lock:
-            self._items[key] = views
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return views
-
 
 # -- API models ----------------------------------------------------------------------------------
 

@@ -13,7 +13,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from test_review_data import H, brightness, mean_grey, tick_records
 
-from app.review import read_views, review_router, sent_views
+from app.review import review_router
+from app.review_frames import read_views, sent_views
 from tract_core.rerun_log import RecorderConfig, RunRecorder
 
 LIVE = "20260101-120000_TF_0.rrd"
