@@ -1,5 +1,8 @@
 """Debian's headless Chromium for the browser tests (NOTES.md, "Browser tests")."""
 
+import contextlib
+import shutil
+import tempfile
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -54,3 +57,23 @@ class PageGuard:
     def check(self) -> None:
         assert not self.outside, f"requests left the machine: {self.outside}"
         assert not self.errors, f"console errors: {self.errors}"
+
+
+@contextlib.contextmanager
+def chromium_context(pw, viewport: tuple[int, int] = (1280, 1000)):
+    """(context, PageGuard): headless Chromium on a throwaway profile, closed and removed after."""
+    profile = tempfile.mkdtemp(prefix="tract-chromium-")
+    try:
+        browser = pw.chromium.launch_persistent_context(
+            profile,
+            executable_path=str(CHROMIUM),
+            args=FLAGS,
+            headless=True,
+            viewport={"width": viewport[0], "height": viewport[1]},
+        )
+        try:
+            yield browser, PageGuard(browser)
+        finally:
+            browser.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)

@@ -8,12 +8,11 @@ control loop (conftest), so the screenshot shows whichever is real in this check
 from __future__ import annotations
 
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
-from chromium import CHROMIUM, FLAGS, PageGuard, needs_chromium
+from chromium import chromium_context, needs_chromium
 from standin_loop import make_stack, stand_in_factory
 
 from app.loops import Catalog, control_loop_factory
@@ -42,17 +41,8 @@ def test_dashboard_runs_and_plots_change(tmp_path):
     catalog = Catalog()
     shipped = any(catalog.arch(p) == "tract" for p in catalog.checkpoints().values())
     stack = make_stack(tmp_path, control_loop_factory(catalog) if shipped else None)
-    profile = tempfile.mkdtemp(prefix="tract-chromium-")
     try:
-        with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch_persistent_context(
-                profile,
-                executable_path=str(CHROMIUM),
-                args=FLAGS,
-                headless=True,
-                viewport={"width": 1280, "height": 1000},
-            )
-            guard = PageGuard(browser)
+        with sync_api.sync_playwright() as pw, chromium_context(pw) as (browser, guard):
             page = browser.new_page()
             page.goto(stack.url)
             page.wait_for_function("document.getElementById('viser').src.length > 0")
@@ -99,10 +89,8 @@ def test_dashboard_runs_and_plots_change(tmp_path):
             (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
             shutil.copyfile(shot, ROOT / "docs" / "img" / "dashboard.png")
             guard.check()
-            browser.close()
     finally:
         stack.close()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
@@ -113,19 +101,10 @@ def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
     ticks = 90  # 3 s episodes: the circle never seats the tool
     stack = make_stack(tmp_path, stand_in_factory(time_limit=ticks))
     stack.autostart()
-    profile = tempfile.mkdtemp(prefix="tract-chromium-")
     try:
         time.sleep(1.0)
         assert stack.session.status.state == "idle"  # nobody is watching yet
-        with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch_persistent_context(
-                profile,
-                executable_path=str(CHROMIUM),
-                args=FLAGS,
-                headless=True,
-                viewport={"width": 1280, "height": 1000},
-            )
-            guard = PageGuard(browser)
+        with sync_api.sync_playwright() as pw, chromium_context(pw) as (browser, guard):
             page = browser.new_page()
             page.goto(stack.url)
             page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=120_000)
@@ -154,7 +133,5 @@ def test_a_newcomer_sees_the_run_from_its_start_to_its_verdict(tmp_path):
             assert "tract dashboard" in docs.inner_text(".swagger-ui .info .title")
             docs.wait_for_selector("#operations-session-start_api_session_start_post", timeout=30_000)
             guard.check()
-            browser.close()
     finally:
         stack.close()
-        shutil.rmtree(profile, ignore_errors=True)
