@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import polars as pl
 import pytest
@@ -11,6 +13,7 @@ from tract_core.cli import main
 from tract_core.eval.checkpoints import default_checkpoint_root
 from tract_core.eval.outputs import TRIAL_SCHEMA
 from tract_core.rerun_log import read_series
+from tract_core.world import BENCHMARK, PROTOCOL_REVISION
 
 
 def _check_outputs(out, variants: list[str], trials: int) -> pl.DataFrame:
@@ -27,6 +30,9 @@ def _check_outputs(out, variants: list[str], trials: int) -> pl.DataFrame:
         in table
     )
     assert (out / "wiping.png").stat().st_size > 10_000
+    protocol = json.loads((out / "protocol.json").read_text())
+    assert (protocol["benchmark"], protocol["revision"]) == (BENCHMARK, PROTOCOL_REVISION)
+    assert protocol["command"].startswith("tract eval") and protocol["config"]["time_limit_s"] > 0
     for row in df.iter_rows(named=True):
         rrd = out / row["recording"]
         gamma = read_series(rrd, "route/gamma")

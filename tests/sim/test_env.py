@@ -266,3 +266,19 @@ def test_board_image_hides_the_tool(env):
     env.data.qpos[adr : adr + 3] = [*env.config.scene.board_center, 0.03]
     mujoco.mj_forward(env.model, env.data)
     assert marker_area(env.render_board()) == before
+
+
+def test_reset_forgets_the_last_episode(pressed_env):
+    """The first observation is a function of the seed alone: the contact force in the state (9:12)
+    is the new scene's, not the one the last episode ended with."""
+    env, _, info = pressed_env()
+    assert info["contact_force"] > 1.0  # the episode ends with the pad pressed on the board
+    fresh = WipeEnv(EnvConfig(render=False))
+    try:
+        o_fresh, _ = fresh.reset(seed=7)
+        o_reused, _ = env.reset(seed=7)
+        assert np.array_equal(o_reused["agent_pos"], o_fresh["agent_pos"])
+        assert np.all(o_fresh["agent_pos"][9:12] == 0.0)
+    finally:
+        fresh.close()
+        env.close()

@@ -4,7 +4,8 @@
 - ``table.md``: Table I with Wilson intervals (:mod:`tract_core.eval.table`);
 - ``summary.parquet``: the same table as numbers;
 - ``wiping.png``: the wiping figure (:mod:`tract_core.eval.figure`);
-- ``protocol.json``: the command line and every criterion the trials were held to.
+- ``protocol.json``: the benchmark and its protocol revision, the command line and every criterion
+  the trials were held to.
 
 The tables and ``protocol.json`` are written to a temporary file and renamed into place, so that a
 reader (the dashboard polls ``results/``) sees the old file or the new one, never half of one.
@@ -23,6 +24,7 @@ import polars as pl
 from tract_core.eval.figure import wiping_figure
 from tract_core.eval.protocol import EvalConfig
 from tract_core.eval.table import format_table, summarise
+from tract_core.world import BENCHMARK, PROTOCOL_REVISION
 
 RULE_HIT = pl.Struct(
     {
@@ -105,6 +107,9 @@ def write_outputs(rows: list[dict], out_dir: Path, config: EvalConfig, command: 
     out_dir = Path(out_dir)
     trials = trials_frame(rows)
     write_atomically(out_dir / TRIALS, trials.write_parquet)
-    protocol = json.dumps({"command": command, "config": asdict(config)}, indent=2)
+    protocol = json.dumps(
+        {"benchmark": BENCHMARK, "revision": PROTOCOL_REVISION, "command": command, "config": asdict(config)},
+        indent=2,
+    )
     write_atomically(out_dir / "protocol.json", lambda tmp: tmp.write_text(protocol))
     return {"trials": out_dir / TRIALS, **write_tables(trials, out_dir)}

@@ -148,8 +148,9 @@ class WipeEnv(gym.Env):
         self.camera_frames = []
         if c.render:
             self._render_policy()
+        facts = self._facts()  # before the observation: it refreshes the contact force the state reads
         obs = self._observation()
-        info = self._info(self._facts(), {}, diverged=False)
+        info = self._info(facts, {}, diverged=False)
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
