@@ -29,7 +29,7 @@ CAPTIONS = {
     "phase": "Phase the policy proposes (orange) and the one the Manager accepted (blue); grey: the true "
     "phase. P0 reach, P1 grasp, P2 carry, P3 wipe, P4 inspect, P5 return.",
     "integrator": "How far the arm lags its command: s_t 0 keeps up, 1 stuck; ρ_t its response, "
-    "ẽ_t the error.",
+    "ẽ_t the error (dots: they exist only on ticks the integrator updates).",
     "wipe": "Share of the dirt removed from the board so far.",
 }
 _FIELDS = ("t", "raw", "accepted", "oracle", "transition", "lineage", "s", "rho", "e_tilde", "wipe")
@@ -104,8 +104,8 @@ class PlotPanel:
             (
                 uplot.Series(label="t [s]"),
                 uplot.Series(label="s_t", stroke="#9467bd", width=2.5),
-                uplot.Series(label="ρ_t", stroke="#2ca02c", width=1.5),
-                uplot.Series(label="ẽ_t", stroke="#d62728", width=1),
+                _points("ρ_t", "#2ca02c", 4),  # undefined on reset ticks; a line would bridge them
+                _points("ẽ_t", "#d62728", 3),
             ),
             title="response deficit s_t, response ρ_t, effective error ẽ_t",
             scales={**fixed, "y": uplot.Scale(range=(0.0, 1.05))},
@@ -198,7 +198,8 @@ def _col(a: np.ndarray, name: str) -> np.ndarray:
 
 
 def _points(label: str, color: str, size: float) -> uplot.Series:
-    """A marker-only series: NaN everywhere except the marked ticks."""
+    """A marker-only series, for values with gaps: uPlot breaks a line only at null, and the data
+    arrive as Float64Arrays, whose NaN it joins across with a straight segment."""
     return uplot.Series(
         label=label,
         stroke="transparent",

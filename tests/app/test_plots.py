@@ -102,3 +102,23 @@ def test_each_plot_has_a_one_line_explanation(server):
     assert set(panel.captions) == {"gamma", "phase", "integrator", "wipe"}
     phase = panel.captions["phase"].content
     assert all(f"P{i}" in phase for i in range(6)) and "\n" not in phase
+
+
+def test_no_line_is_drawn_across_a_gap(server):
+    """uPlot joins NaN (a Float64Array cannot hold its null) with a straight segment, so a series
+    that has gaps, like ρ_t and ẽ_t on the integrator's reset ticks, must be drawn as points."""
+    panel = PlotPanel(server.gui, PlotConfig(horizon=H))
+    for t in range(60):
+        rec = record(t)
+        if t % 7 in (3, 4):  # an integrator reset: s_t = 0, ρ_t and ẽ_t undefined
+            rec.s, rec.rho, rec.e_tilde = 0.0, None, None
+        rec.oracle_phase = rec.accepted_phase
+        panel.push(rec)
+    panel.refresh(force=True)
+    for plot in (panel.phase, panel.integrator, panel.wipe):
+        for series, values in zip(plot.series[1:], plot.data[1:], strict=True):
+            if series.get("stroke", "transparent") == "transparent":
+                continue  # points only
+            finite = np.flatnonzero(np.isfinite(values))
+            inside = values[finite[0] : finite[-1] + 1] if finite.size else values[:0]
+            assert np.isfinite(inside).all(), f"{series['label']} is a line with gaps"
