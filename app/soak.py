@@ -41,7 +41,9 @@ def _serve(root: Path, port: int, viser: int) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _wait_up(url: str, proc: subprocess.Popen, timeout: float = 300.0) -> None:
+def wait_until_serving(url: str, proc: subprocess.Popen, timeout: float = 300.0) -> None:
+    """Return once the ``tract serve`` at ``url`` (process ``proc``) answers; UsageError if it exits
+    or does not answer within ``timeout`` seconds."""
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -76,7 +78,7 @@ def bench_soak(args: argparse.Namespace) -> dict:
         proc = _serve(Path(tmp), port, viser)
         server = psutil.Process(proc.pid)
         try:
-            _wait_up(url, proc)
+            wait_until_serving(url, proc)
             tab = _Tab(viser)
             stop = threading.Event()
             seen: dict[str, collections.Counter] = {r: collections.Counter() for r in POLLS}

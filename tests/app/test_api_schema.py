@@ -14,8 +14,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import httpx
@@ -29,6 +27,7 @@ from standin_loop import make_stack, stand_in_factory
 from test_review_data import make_review_dirs
 
 from app.rerun_viewer import free_port
+from app.soak import wait_until_serving
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = Path(__file__).with_name("schemathesis.toml")
@@ -130,14 +129,7 @@ def test_schemathesis_cli_against_tract_serve(tmp_path):
     )
     try:
         url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 300
-        while True:
-            try:
-                urllib.request.urlopen(f"{url}/api/session", timeout=5)
-                break
-            except OSError:
-                assert serve.poll() is None and time.monotonic() < deadline, "tract serve did not start"
-                time.sleep(1)
+        wait_until_serving(url, serve)
         cli = Path(sys.executable).with_name("schemathesis")
         limits = ["--request-timeout", str(TIMEOUT), "--max-response-time", str(TIMEOUT)]
         checks = ["--checks", "all", "-n", "20", "--seed", "0", *limits]
