@@ -1,11 +1,15 @@
 """The live run: one sim thread drives a control loop; every control request is a command it runs.
 
-Requests (start, pause, resume, step, reset, speed) are queued and executed by the sim thread
+Requests (start, pause, resume, step, reset, speed, rate) are queued and executed by the sim thread
 between two ticks, so they are serialised with each other and with the physics, and a request
 takes effect at the next tick boundary. The thread hands each :class:`TickRecord` to the listeners
 (viser scene and plots) and to the run's :class:`~tract_core.rerun_log.RunRecorder`. A loop that
 raises, diverges or produces a non-finite pose ends its run with a reason; the session (and the
 server around it) keeps going.
+
+Real-time pacing shows sim time at ``rate`` sim seconds per wall second (0.25-1, the status's
+``rate``, set by :meth:`Session.set_rate`): tick t is due at :func:`pace_deadline`, counted from an
+anchor that each resume, speed or rate change moves to now, so a change never makes up for the past.
 
 A policy run is watched by the evaluation's :class:`~tract_core.eval.judge.TrialJudge`: it ends
 where an evaluation trial would (time limit, stall, tool returned, divergence), and its
@@ -68,8 +72,24 @@ class State(StrEnum):
 
 
 class Speed(StrEnum):
-    REALTIME = "realtime"
+    REALTIME = "realtime"  # sim time follows wall time at the status's rate
     MAX = "max"  # as fast as possible
+
+
+MIN_RATE, MAX_RATE = 0.25, 1.0  # [sim s per wall s] the rates real-time pacing offers
+
+
+def check_rate(rate: float) -> float:
+    """``rate`` if real-time pacing can run at it, else an :class:`InvalidRequest` saying why."""
+    if not MIN_RATE <= rate <= MAX_RATE:  # NaN fails both comparisons
+        raise InvalidRequest(f"rate must be {MIN_RATE}..{MAX_RATE} sim seconds per wall second, got {rate}")
+    return float(rate)
+
+
+def pace_deadline(anchor: tuple[float, float], sim_time: float, rate: float) -> float:
+    """The wall time at which sim time ``sim_time`` is due: w0 + (t - t0) / rate from the anchor (w0, t0)."""
+    wall0, sim0 = anchor
+    return wall0 + (sim_time - sim0) / rate
 
 
 @dataclass(frozen=True)
@@ -86,6 +106,7 @@ class Status:
     state: State = State.IDLE
     run: RunConfig = field(default_factory=RunConfig)
     speed: Speed = Speed.REALTIME
+    rate: float = 1.0  # [sim s per wall s] of real-time pacing (MIN_RATE..MAX_RATE)
     tick: int = -1
     sim_time: float = 0.0
     reason: str | None = None  # why the run ended or failed, or why a start failed
@@ -99,7 +120,7 @@ class SessionConfig:
     recordings: Path = Path("recordings")
     record: bool = True
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
-    realtime_factor: float = 1.0
+    rate: float = 1.0  # [sim s per wall s] the real-time pacing's rate until set_rate changes it
     request_timeout: float = 180.0  # [s] a request waits this long for the sim thread (loop builds included)
 
 
@@ -143,7 +164,7 @@ class Session:
         self._factory = factory
         self._listeners = list(listeners)
         self._commands: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
-        self._status = Status(run=run or RunConfig())
+        self._status = Status(run=run or RunConfig(), rate=check_rate(self.config.rate))
         self._loop: Loop | None = None
         self._loop_key: tuple[str, str | None] | None = None
         self._recorder: RunRecorder | None = None
@@ -202,6 +223,10 @@ class Session:
 
     def set_speed(self, speed: Speed) -> Status:
         return self._call(lambda: self._set_speed(Speed(speed)))
+
+    def set_rate(self, rate: float) -> Status:
+        """Real-time pacing at ``rate`` sim seconds per wall second (MIN_RATE..MAX_RATE)."""
+        return self._call(lambda: self._set_rate(check_rate(rate)))
 
     def close(self) -> None:
         if self._closed:
@@ -314,9 +339,8 @@ class Session:
             self._finish(State.FAILED if end == "diverged" else State.ENDED, end, verdict)
 
     def _pace(self, sim_time: float, now: float) -> None:
-        """Real time: show sim time t at wall time anchor + t / factor; rebase rather than burst."""
-        wall0, sim0 = self._anchor
-        self._deadline = wall0 + (sim_time - sim0) / self.config.realtime_factor
+        """Real time: the next tick is due at :func:`pace_deadline`; a late one rebases rather than bursts."""
+        self._deadline = pace_deadline(self._anchor, sim_time, self._status.rate)
         if self._deadline < now - 0.25:
             self._rebase(sim_time)
 
@@ -337,7 +361,7 @@ class Session:
             self._loop.reset(seed=run.seed, friction=run.friction, scene=run.scene)
         except Exception as exc:
             reason = f"could not start {run.variant}: {exc}"
-            self._status = Status(state=State.FAILED, run=run, speed=self._status.speed, reason=reason)
+            self._status = Status(state=State.FAILED, run=run, reason=reason, **self._pacing())
             self._notify_end()
             raise
         self._judge = None
@@ -361,8 +385,8 @@ class Session:
         self._status = Status(
             state=State.PAUSED if paused else State.RUNNING,
             run=run,
-            speed=self._status.speed,
             recording=recording,
+            **self._pacing(),
         )
         return self._status
 
@@ -374,9 +398,17 @@ class Session:
             self._walls.clear()
         return self._set(state=state)
 
+    def _pacing(self) -> dict[str, Any]:
+        """The status fields a new run keeps from the last one."""
+        return {"speed": self._status.speed, "rate": self._status.rate}
+
     def _set_speed(self, speed: Speed) -> Status:
         self._rebase(self._status.sim_time)
         return self._set(speed=speed)
+
+    def _set_rate(self, rate: float) -> Status:
+        self._rebase(self._status.sim_time)  # the new rate counts from now, not from the run's start
+        return self._set(rate=rate)
 
     def _queue_steps(self, n: int, done: Future) -> None:
         if self._status.state is not State.PAUSED:

@@ -9,7 +9,16 @@ from dataclasses import replace
 import pytest
 from standin_loop import stand_in_factory
 
-from app.session import InvalidRequest, RunConfig, Session, SessionConfig, Speed, State
+from app.session import (
+    InvalidRequest,
+    RunConfig,
+    Session,
+    SessionConfig,
+    Speed,
+    State,
+    check_rate,
+    pace_deadline,
+)
 from tract_core.rerun_log import read_series
 
 
@@ -121,6 +130,37 @@ def test_realtime_paces_sim_time_to_the_wall_clock(session):
     st = session.status
     elapsed_sim, elapsed_wall = st.sim_time - s0, time.monotonic() - t0
     assert elapsed_sim <= elapsed_wall + 0.1  # never ahead of the wall clock
+
+
+def test_the_pacing_deadline_is_sim_time_over_the_rate_from_the_anchor():
+    anchor = (100.0, 2.0)  # wall 100 s showed sim time 2 s
+    assert pace_deadline(anchor, 2.0, 1.0) == 100.0
+    assert pace_deadline(anchor, 3.0, 1.0) == pytest.approx(101.0)  # real time: 1 s per sim second
+    assert pace_deadline(anchor, 3.0, 0.25) == pytest.approx(104.0)  # quarter speed: 4 s per sim second
+    assert pace_deadline(anchor, 2.5, 0.5) == pytest.approx(101.0)
+    assert check_rate(0.25) == 0.25 and check_rate(1) == 1.0
+    for bad in (0.0, 0.2, 1.5, -1.0, float("nan"), float("inf")):
+        with pytest.raises(InvalidRequest, match="rate must be 0.25..1.0"):
+            check_rate(bad)
+
+
+def test_a_rate_change_rebases_the_pacing_and_slows_sim_time(session):
+    session.set_speed(Speed.REALTIME)
+    session.start(RunConfig(variant="A0"))
+    wait_for(lambda: session.status.tick >= 3)
+    st = session.set_rate(0.25)
+    assert st.rate == 0.25
+    anchor = session._anchor
+    assert anchor[1] == pytest.approx(st.sim_time)  # counted from the change, not from the run's start
+    assert session.start(RunConfig(variant="A0")).rate == 0.25  # a new run keeps the rate
+    wait_for(lambda: session.status.tick >= 0)
+    t0, s0 = time.monotonic(), session.status.sim_time
+    time.sleep(1.0)
+    elapsed_sim, elapsed_wall = session.status.sim_time - s0, time.monotonic() - t0
+    assert elapsed_sim <= 0.25 * elapsed_wall + 0.1  # a quarter of a sim second per wall second at most
+    with pytest.raises(InvalidRequest):
+        session.set_rate(2.0)
+    assert session.status.rate == 0.25  # a refused rate changes nothing
 
 
 def test_one_step_request_at_a_time_and_close_ends_it(tmp_path):
