@@ -140,7 +140,7 @@ def test_the_pacing_deadline_is_sim_time_over_the_rate_from_the_anchor():
     assert pace_deadline(anchor, 2.5, 0.5) == pytest.approx(101.0)
     assert check_rate(0.25) == 0.25 and check_rate(1) == 1.0
     for bad in (0.0, 0.2, 1.5, -1.0, float("nan"), float("inf")):
-        with pytest.raises(InvalidRequest, match="rate must be 0.25..1.0"):
+        with pytest.raises(InvalidRequest, match=r"rate must be 0\.25\.\.1\.0"):
             check_rate(bad)
 
 
