@@ -31,7 +31,7 @@ from app.limits import BodyLimit
 from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
 from app.paths import inside
 from app.rerun_viewer import RerunViewer
-from app.session import InvalidRequest, RunConfig, Session, Speed, State, Status
+from app.session import MAX_RATE, MIN_RATE, InvalidRequest, RunConfig, Session, Speed, State, Status
 from tract_core.errors import UsageError
 from tract_core.eval.judge import Verdict
 from tract_core.world import SCENES
@@ -80,6 +80,12 @@ class SpeedIn(_Strict):
     speed: Speed
 
 
+class RateIn(_Strict):
+    rate: float = Field(
+        ge=MIN_RATE, le=MAX_RATE, allow_inf_nan=False, description="sim seconds per wall second in real time"
+    )
+
+
 class VerdictOut(BaseModel):
     """The evaluation's judgement of a run that ended (``tract_core.eval.judge.Verdict``)."""
 
@@ -120,6 +126,7 @@ class StatusOut(BaseModel):
     friction: str
     scene: str
     speed: Speed
+    rate: float = Field(description="sim seconds per wall second while the speed is realtime")
     tick: int
     sim_time: float
     tick_rate: float
@@ -138,6 +145,7 @@ class StatusOut(BaseModel):
             friction=r.friction,
             scene=r.scene,
             speed=st.speed,
+            rate=st.rate,
             tick=st.tick,
             sim_time=st.sim_time,
             tick_rate=st.tick_rate,
@@ -290,8 +298,16 @@ def create_app(
         "/api/session/speed", response_model=StatusOut, tags=["session"], responses=errors(504, body=True)
     )
     def speed(body: SpeedIn) -> StatusOut:
-        """realtime: sim time follows wall time; max: as fast as the machine allows."""
+        """realtime: sim time follows wall time (at the rate); max: as fast as the machine allows."""
         session.set_speed(body.speed)
+        return status()
+
+    @app.put(
+        "/api/session/rate", response_model=StatusOut, tags=["session"], responses=errors(504, body=True)
+    )
+    def rate(body: RateIn) -> StatusOut:
+        """Real-time pacing at this many sim seconds per wall second (0.25-1)."""
+        session.set_rate(body.rate)
         return status()
 
     @app.get("/api/telemetry/latest", response_model=TelemetryOut | None, tags=["session"])

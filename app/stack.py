@@ -27,6 +27,7 @@ from app.server import create_app
 from app.session import LoopFactory, RunConfig, Session, SessionConfig, Speed
 from app.teleop import Teleop, TeleopAppConfig
 from app.teleop_api import teleop_router
+from app.teleop_panel import attach
 from tract_core.errors import UsageError
 
 
@@ -105,7 +106,7 @@ class Stack:
         self.session.add_listener(self.live)
         self.session.add_listener(self.controls)
         with teleop:
-            self.teleop_panel = self.teleop.attach(self.viser, self.session)
+            self.teleop_panel = attach(self.teleop, self.viser, self.session)
         self.viewer = RerunViewer()
         self.app = create_app(
             self.session,

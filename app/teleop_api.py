@@ -1,5 +1,6 @@
-"""The teleop JSON API (``/api/teleop``): status and ownership, record / stop / save / discard /
-re-record, phase labels and their timeline, and a dataset's episodes (list, delete).
+"""The teleop JSON API (``/api/teleop``): status and ownership, run / pause and the rate of sim time,
+gripper and nudges, record / stop / save / discard / re-record, phase labels and their timeline, a
+dataset's episodes (list, delete), and the controls the page offers (keys, rates, steps).
 
 Bodies are validated by pydantic (unknown fields refused, 422). A request that the recorder's state,
 the task graph or the ownership does not allow answers 409 with the reason (an illegal label is one);
@@ -18,13 +19,16 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.contract import Route, errors
 from app.loops import FRICTIONS
+from app.server import RateIn
 from app.teleop import DATASET_PATTERN, EpisodeRow, Teleop
+from app.teleop_input import MAX_STEP, MOVES, SHORTCUTS, Shortcut, move_delta
 from tract_core.errors import UsageError
 from tract_core.task_graph import WIPING_GRAPH
 from tract_core.teleop import Refused
 
 T = TypeVar("T")
 Friction = Literal[FRICTIONS]  # the dashboard's friction conditions
+Axis = Literal[tuple(MOVES)]  # "+x" .. "-z"
 Dataset = Annotated[str, Field(pattern=DATASET_PATTERN, description="a folder under the datasets root")]
 Phase = Annotated[int, Field(ge=0, lt=WIPING_GRAPH.num_phases)]
 DatasetQuery = Annotated[
@@ -63,6 +67,19 @@ class PhaseIn(_Strict):
 LabelIn = EventIn | PhaseIn
 
 
+class RunIn(_Strict):
+    running: bool | None = Field(None, description="true: run, false: pause, null or left out: flip")
+
+
+class GripperIn(_Strict):
+    closed: bool | None = Field(None, description="true: close, false: open, null or left out: flip")
+
+
+class NudgeIn(_Strict):
+    axis: Axis
+    step: float = Field(0.005, gt=0.0, le=MAX_STEP, allow_inf_nan=False, description="[m]")
+
+
 class RelabelIn(_Strict):
     start: int = Field(ge=0, description="first frame")
     stop: int = Field(gt=0, description="one past the last frame")
@@ -72,6 +89,9 @@ class RelabelIn(_Strict):
 class TeleopOut(BaseModel):
     active: bool = Field(description="the session is running the teleop loop")
     owner: int | None = Field(description="viser client id that drives teleop, if any")
+    sim_state: str = Field(description="the session's state: running, paused, ended, ...")
+    rate: float = Field(description="sim seconds per wall second")
+    sim_time: float
     recording: str
     tick: int
     frames: int
@@ -102,6 +122,13 @@ class LabelOut(BaseModel):
     label: int
 
 
+class ControlsOut(BaseModel):
+    shortcuts: list[Shortcut] = Field(description="key, action, label, and the endpoint and body it posts")
+    rates: list[float]
+    steps: list[float] = Field(description="[m] nudge step sizes")
+    default_step: float
+
+
 def teleop_router(teleop: Teleop) -> APIRouter:
     router = APIRouter(prefix="/api/teleop", tags=["teleop"], route_class=Route)
 
@@ -109,10 +136,13 @@ def teleop_router(teleop: Teleop) -> APIRouter:
         loop = teleop.built
         if loop is None:
             return None
-        st = loop.status()
+        st, sim = loop.status(), teleop.session.status
         return TeleopOut(
             active=teleop.active,
             owner=teleop.owner,
+            sim_state=str(sim.state),
+            rate=sim.rate,
+            sim_time=sim.sim_time,
             recording=str(st.recording),
             tick=st.tick,
             frames=st.frames,
@@ -132,6 +162,40 @@ def teleop_router(teleop: Teleop) -> APIRouter:
     @router.get("", response_model=TeleopOut | None)
     def get_status() -> TeleopOut | None:
         """The teleop loop's state (null until teleop was first used)."""
+        return status()
+
+    @router.get("/controls", response_model=ControlsOut)
+    def controls() -> ControlsOut:
+        """The keys (the viser panel's hotkeys, which the page handles too), speeds and step sizes."""
+        c = teleop.config
+        return ControlsOut(
+            shortcuts=list(SHORTCUTS),
+            rates=list(c.rates),
+            steps=list(c.step_sizes),
+            default_step=c.default_step,
+        )
+
+    @router.post("/run", response_model=TeleopOut, responses=errors(409, 504, body=True))
+    def run(body: RunIn | None = None) -> TeleopOut | None:
+        """Run or pause sim time; paused, a recording adds no frame."""
+        _call(lambda: teleop.run((body or RunIn()).running, None))
+        return status()
+
+    @router.put("/rate", response_model=TeleopOut | None, responses=errors(409, 504, body=True))
+    def rate(body: RateIn) -> TeleopOut | None:
+        """Sim seconds per wall second of the real-time pacing (0.25-1)."""
+        _call(lambda: teleop.set_rate(body.rate, None))
+        return status()
+
+    @router.post("/gripper", response_model=TeleopOut, responses=errors(409, body=True))
+    def gripper(body: GripperIn | None = None) -> TeleopOut | None:
+        _call(lambda: teleop.gripper((body or GripperIn()).closed, None))
+        return status()
+
+    @router.post("/nudge", response_model=TeleopOut, responses=errors(409, body=True))
+    def nudge(body: NudgeIn) -> TeleopOut | None:
+        """Move the target by one step along an axis (the move keys)."""
+        _call(lambda: teleop.nudge(move_delta(body.axis, body.step), None))
         return status()
 
     @router.post("/mode", response_model=TeleopOut, responses=errors(409, 504, body=True))

@@ -26,7 +26,8 @@ from standin_loop import stand_in_factory
 from app.rerun_viewer import free_port
 from app.session import SessionConfig
 from app.stack import ServeConfig, Stack
-from app.teleop import RED, TeleopAppConfig
+from app.teleop import TeleopAppConfig
+from app.teleop_panel import RED
 from app.viser_client import click, connect, receive
 from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter
 from tract_core.sim.expert import run_expert_episode
