@@ -171,6 +171,8 @@ class TeleopPanel:
 
     def _do(self, event: Any, fn: Callable[[int | None], Any]) -> None:
         """Run a request for the event's client; a refusal is shown to all and notified to that client."""
+        if event.client_id is None:  # viser calls back on this server's own assignments: not a request
+            return
         if self.message.content:
             self.message.content = ""  # the last outcome; ``fn`` may write its own
         try:
@@ -187,6 +189,8 @@ class TeleopPanel:
     def _guard(self, event: Any) -> None:
         """An input only the driving tab may change: a watcher's edit is undone (it claims a free teleop)."""
         handle = event.target
+        if event.client_id is None:  # this server's own assignment (an undo, a refresh)
+            return
         try:
             self.teleop.claim(event.client_id)
         except Refused as exc:

@@ -160,11 +160,88 @@ async function refreshResults() {
   $("result").textContent = r ? `${r.name}\n${JSON.stringify(r.content, null, 1)}` : "none yet (run `tract eval`)";
 }
 
+// Teleop: the same requests as the viser panel, through /api/teleop. A request that a viser tab's
+// ownership (or the recorder, or the task graph) refuses shows its one-line reason.
+const teleopInputs = {  // what each endpoint takes from this page's fields
+  mode: () => ({ seed: Number($("seed").value), friction: $("friction").value }),
+  record: () => ({ seed: Number($("seed").value), friction: $("friction").value }),
+  save: () => ({ dataset: $("teleop-dataset").value }),
+  nudge: () => ({ step: Number($("teleop-step").value) }),
+};
+const teleopKeys = new Map();  // KeyboardEvent.key upper-cased -> shortcut row of /api/teleop/controls
+
+async function teleop(endpoint, body = {}, method = "POST") {
+  const box = $("teleop-error");
+  try {
+    const t = await api(method, `/api/teleop/${endpoint}`, { ...(teleopInputs[endpoint]?.() ?? {}), ...body });
+    box.hidden = true;
+    if (t && "active" in t) renderTeleop(t);
+  } catch (err) {
+    box.hidden = false;
+    box.textContent = `refused: ${err.message}`;
+  }
+}
+
+function renderTeleop(t) {
+  const box = $("teleop-status");
+  box.dataset.recording = t ? t.recording : "";
+  box.dataset.sim = t ? t.sim_state : "";
+  if (!t) return;
+  box.dataset.frames = t.frames;
+  const who = t.owner === null ? "nobody" : `viser client ${t.owner}`;
+  const lines = [`teleop ${t.active ? "on" : "off"} · driven by ${who}`];
+  if (t.active) {
+    lines.push(`sim ${t.sim_state}${t.sim_state === "running" ? ` at ${t.rate}x` : ""} · t = ${t.sim_time.toFixed(1)} s`);
+    lines.push(`gripper ${t.gripper > 0.5 ? "closed" : "open"} · target z ${t.target[2].toFixed(3)} m`);
+  }
+  if (t.recording === "recording") {
+    const legal = t.suggestion_legal ? " (Take suggestion applies it)" : "";
+    lines.push(`● recording · ${t.frames} frames · label ${phase(t.label)} · oracle ${phase(t.oracle)}${legal}`);
+  } else if (t.recording === "stopped") {
+    lines.push(`episode ready: ${t.frames} frames · ${t.phase_sequence.map(phase).join(" ")} · save, discard or re-record`);
+  }
+  box.textContent = lines.join("\n");
+  const rate = $("teleop-rate");
+  if (document.activeElement !== rate && [...rate.options].some((o) => Number(o.value) === t.rate)) rate.value = String(t.rate);
+}
+
+async function initTeleop() {
+  const c = await api("GET", "/api/teleop/controls");
+  $("teleop-rate").replaceChildren(...c.rates.map((r) => new Option(`${r}x`, String(r))));
+  $("teleop-rate").value = String(c.rates[c.rates.length - 1]);
+  $("teleop-step").replaceChildren(...c.steps.map((s) => new Option(`${s * 1000} mm`, String(s))));
+  $("teleop-step").value = String(c.default_step);
+  $("teleop-keys").replaceChildren(...c.shortcuts.map((s) => {
+    teleopKeys.set(s.key, s);
+    const li = document.createElement("li");
+    const key = document.createElement("b");
+    key.textContent = s.key;
+    li.append(key, s.label);
+    return li;
+  }));
+  for (const b of document.querySelectorAll("[data-teleop]")) {
+    b.onclick = () => teleop(b.dataset.teleop, JSON.parse(b.dataset.body || "{}"));
+  }
+  $("teleop-form").onsubmit = (e) => e.preventDefault();
+  $("teleop-rate").onchange = () => teleop("rate", { rate: Number($("teleop-rate").value) }, "PUT");
+  // the viser iframe has its own hotkeys (the same table); these are for the page around it
+  document.addEventListener("keydown", (e) => {
+    if (e.ctrlKey || e.metaKey || e.altKey || e.target.closest("input, select, textarea, [contenteditable]")) return;
+    const s = teleopKeys.get(e.key.toUpperCase());
+    if (!s || (e.repeat && s.endpoint !== "nudge")) return;  // a held move key repeats, nothing else does
+    e.preventDefault();
+    teleop(s.endpoint, s.body);
+  });
+}
+
 async function poll() {
   try {
-    const [st, t] = await Promise.all([api("GET", "/api/session"), api("GET", "/api/telemetry/latest")]);
+    const [st, t, tel] = await Promise.all([
+      api("GET", "/api/session"), api("GET", "/api/telemetry/latest"), api("GET", "/api/teleop"),
+    ]);
     renderStatus(st);
     renderTick(t);
+    renderTeleop(tel);
   } catch (err) {
     $("status").textContent = `server unreachable: ${err.message}`;
   }
@@ -190,6 +267,7 @@ async function init() {
   $("step").onclick = () => request("POST", "/api/session/step", { n: 1 });
   $("reset").onclick = () => request("POST", "/api/session/reset", runBody());
   $("speed").onchange = () => request("PUT", "/api/session/speed", { speed: $("speed").value });
+  await initTeleop();
 
   setInterval(poll, 500);
   setInterval(refreshRecordings, 5000);

@@ -24,9 +24,10 @@ from mink.lie import SO3
 from standin_loop import stand_in_factory
 
 from app.rerun_viewer import free_port
-from app.session import SessionConfig
+from app.session import SessionConfig, State
 from app.stack import ServeConfig, Stack
 from app.teleop import TeleopAppConfig
+from app.teleop_input import SHORTCUTS, shortcuts_markdown
 from app.teleop_panel import RED
 from app.viser_client import click, connect, receive
 from tract_core.data.lerobot import LeRobotDataset, LeRobotWriter
@@ -77,6 +78,7 @@ class Browser:
         self.ids: dict[tuple[str | None, str], str] = {}
         self.markdown: list[str] = []
         self.scene: list[dict] = []
+        self.commands: dict[str, str] = {}  # hotkey -> command uuid
 
     @classmethod
     async def open(cls, port: int) -> Browser:
@@ -95,6 +97,10 @@ class Browser:
                 self.markdown.append(m["updates"]["_markdown"])
             if t == "SceneNodeUpdateMessage" and m["name"].startswith("/teleop"):
                 self.scene.append(m)
+            if t == "RegisterCommandMessage":
+                self.commands[props["hotkey"]] = m["uuid"]
+            if t == "GuiMarkdownMessage":
+                self.markdown.append(props["_markdown"])
 
     async def press(self, folder: str, label: str, value: object = True, settle: float = 0.3) -> None:
         await click(self.ws, self.ids[(folder, label)], value)
@@ -107,6 +113,18 @@ class Browser:
                 {"type": "GuiButtonHoldMessage", "uuid": self.ids[(folder, label)], "frequency": hz}
             )
             await self.listen(1.0 / hz)
+
+    async def key(self, hotkey: str, settle: float = 0.3) -> None:
+        """What the browser sends when a hotkey (a viser command) is pressed."""
+        await self._send({"type": "CommandTriggerMessage", "uuid": self.commands[hotkey]})
+        await self.listen(settle)
+
+    async def click_scene(self, origin: np.ndarray, direction: np.ndarray, settle: float = 0.3) -> None:
+        """A click in the 3-D view, as the browser reports it: the camera ray through the pixel."""
+        ray = {"ray_origin": tuple(map(float, origin)), "ray_direction": tuple(map(float, direction))}
+        message = {"type": "ScenePointerMessage", "event_type": "click", "screen_pos": ((0.5, 0.5),)}
+        await self._send(message | ray | {"modifier": None})
+        await self.listen(settle)
 
     async def grab(self) -> None:
         await self._send({"type": "TransformControlsDragStartMessage", "name": GIZMO, "owner": ""})
@@ -241,6 +259,138 @@ def test_one_tab_drives_the_others_watch(rig):
     assert teleop.owner == watcher or teleop.owner is None  # b took over, then closed its tab too
 
 
+def test_keys_clicks_run_pause_and_speed_from_a_viser_tab(rig):
+    teleop, session = rig.teleop, rig.stack.session
+
+    def st():
+        return teleop.loop.status()
+
+    async def drive() -> Browser:
+        b = await Browser.open(rig.viser_port)
+        assert set(b.commands) == {s.key for s in SHORTCUTS}  # every row of the table is a hotkey
+        assert any(shortcuts_markdown() in m for m in b.markdown)  # and the folder lists them all
+        await b.press("Teleop", "Teleop mode")
+        await until(lambda: teleop.active and st().tick > 3, b)
+        await b.press("Teleop", "speed", "0.5x")
+        assert session.status.rate == 0.5
+        await b.key("P")
+        await until(lambda: session.status.state is State.PAUSED, b)
+        await b.key("G")
+        assert st().gripper == 1.0
+        before = st().target
+        await b.key("U")
+        np.testing.assert_allclose(st().target[:3], before[:3] + np.array([0.0, 0.0, 0.005]))  # the 5 mm step
+        z = st().target[2]
+        want, camera = np.array([0.45, 0.12, z]), np.array([1.25, -0.85, 0.75])
+        await b.click_scene(camera, 2.0 * (want - camera))  # any length: a direction
+        np.testing.assert_allclose(st().target[:3], want, atol=1e-9)  # on the target's height
+        np.testing.assert_allclose(st().target[3:], before[3:])  # the orientation is kept
+        await b.click_scene(camera, np.array([-0.5, 0.3, 0.2]))  # above the horizon
+        await b.click_scene(camera, np.array([-1.0, 1.0, -0.2]))  # meets the plane outside the box
+        hi = teleop.config.env.workspace_hi
+        assert st().target[1] == pytest.approx(hi[1])  # snapped into the workspace
+        await b.key("P")
+        await until(lambda: session.status.state is State.RUNNING, b)
+        await b.key("R")
+        await until(lambda: st().frames > 3, b)
+        await b.key("N")
+        assert st().label == 1
+        await b.key("X")
+        assert st().recording is RecState.STOPPED
+        await b.key("Z")
+        assert st().recording is RecState.IDLE
+        await b.key("R")
+        await until(lambda: st().frames > 3, b)
+        await b.key("X")
+        await b.key("V")
+        await until(lambda: any("saved episode 0" in m for m in b.markdown), b)
+        await b.ws.close()
+        return b
+
+    b = asyncio.run(drive())
+    assert any("the click ray does not meet the target's plane" in m for m in b.markdown)
+    assert any("sim **paused**" in m for m in b.markdown)
+    assert any("sim **running** at 0.5x" in m for m in b.markdown)
+
+
+def test_pausing_a_recording_records_nothing_and_is_not_idle(tmp_path):
+    """Paused, the loop does not tick: no frame, and no idle time (it is counted in sim time)."""
+    rig = Rig(tmp_path, idle_timeout=1.0)
+    teleop, session = rig.teleop, rig.stack.session
+    try:
+        with TestClient(rig.stack.app) as c:
+            c.post("/api/teleop/record").raise_for_status()
+            wait_for(lambda: teleop.loop.status().frames >= 5)
+            t = c.post("/api/teleop/run", json={"running": False}).json()
+            assert t["sim_state"] == "paused"
+            frames, sim_time = t["frames"], session.status.sim_time
+            time.sleep(1.5)  # longer than the idle timeout, in wall time
+            assert (teleop.loop.status().frames, session.status.sim_time) == (frames, sim_time)
+            assert c.post("/api/teleop/run").json()["sim_state"] == "running"  # no body: flips
+            wait_for(lambda: teleop.loop.status().frames > frames + 30)  # a recording is never idle
+            c.post("/api/teleop/stop").raise_for_status()
+            c.post("/api/teleop/discard").raise_for_status()
+            c.post("/api/teleop/mode").raise_for_status()
+            wait_for(lambda: session.status.tick > 0)
+            session.pause()  # not a teleop request: the idle count goes on, in sim time
+            time.sleep(1.5)
+            session.resume()
+            time.sleep(0.3)
+            assert session.status.state is State.RUNNING  # a wall-clock count would have ended it
+            wait_for(lambda: session.status.state is State.ENDED)
+            assert "teleop idle for 1 s of sim time" in session.status.reason
+    finally:
+        rig.close()
+
+
+def test_teleop_run_rate_gripper_and_nudge_api(rig):
+    teleop = rig.teleop
+    with TestClient(rig.stack.app) as c:
+        r = c.post("/api/teleop/run")
+        assert r.status_code == 409 and "teleop mode is off" in r.json()["detail"]
+        controls = c.get("/api/teleop/controls").json()
+        assert [s["key"] for s in controls["shortcuts"]] == [s.key for s in SHORTCUTS]
+        assert controls["rates"] == [0.25, 0.5, 0.75, 1.0]
+        for path in ("/api/teleop/rate", "/api/session/rate"):
+            for body in (
+                {"rate": 0},
+                {"rate": 0.2},
+                {"rate": 1.5},
+                {"rate": "fast"},
+                {},
+                {"rate": 1, "x": 1},
+            ):
+                r = c.put(path, json=body)
+                detail = r.json()["detail"]
+                assert r.status_code == 422 and isinstance(detail, str) and "\n" not in detail, (body, detail)
+            r = c.put(path, content=b'{"rate": NaN}', headers={"Content-Type": "application/json"})
+            assert r.status_code == 422
+        assert "rate" in c.put("/api/session/rate", json={"rate": 0.2}).json()["detail"]
+        assert c.put("/api/session/rate", json={"rate": 0.75}).json()["rate"] == 0.75
+        c.post("/api/teleop/mode").raise_for_status()
+        t = c.put("/api/teleop/rate", json={"rate": 0.25}).json()
+        assert (t["rate"], c.get("/api/session").json()["rate"]) == (0.25, 0.25)
+        assert c.post("/api/teleop/gripper", json={"closed": True}).json()["gripper"] == 1.0
+        assert c.post("/api/teleop/gripper").json()["gripper"] == 0.0  # no body: flips
+        z = c.get("/api/teleop").json()["target"][2]
+        t = c.post("/api/teleop/nudge", json={"axis": "+z", "step": 0.01}).json()
+        assert t["target"][2] == pytest.approx(z + 0.01)
+        for body in ({"axis": "+w"}, {"axis": "+z", "step": 0.5}, {"axis": "+z", "step": 0}):
+            assert c.post("/api/teleop/nudge", json=body).status_code == 422
+        assert c.post("/api/teleop/run", json={"running": False}).json()["sim_state"] == "paused"
+        r = c.post("/api/teleop/run", json={"running": False})
+        assert r.status_code == 409 and "cannot go to paused from paused" in r.json()["detail"]
+        teleop.owner = 7  # a viser tab drives teleop
+        for method, path, body in (
+            ("PUT", "/api/teleop/rate", {"rate": 1.0}),
+            ("POST", "/api/teleop/run", {}),
+            ("POST", "/api/teleop/gripper", {}),
+            ("POST", "/api/teleop/nudge", {"axis": "-x"}),
+        ):
+            r = c.request(method, path, json=body)
+            assert r.status_code == 409 and "driven by viser client 7" in r.json()["detail"]
+
+
 def test_teleop_api(rig, tmp_path):
     teleop = rig.teleop
     with TestClient(rig.stack.app) as c:
@@ -299,7 +449,7 @@ SERVER = """
 import sys
 from pathlib import Path
 from app.loops import Catalog, control_loop_factory
-from app.session import SessionConfig
+from app.session import SessionConfig, State
 from app.stack import ServeConfig, Stack
 from app.teleop import TeleopAppConfig
 
