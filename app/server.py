@@ -81,6 +81,8 @@ class SpeedIn(_Strict):
 
 
 class RateIn(_Strict):
+    model_config = ConfigDict(extra="forbid", strict=True)  # a JSON true is not a rate of 1
+
     rate: float = Field(
         ge=MIN_RATE, le=MAX_RATE, allow_inf_nan=False, description="sim seconds per wall second in real time"
     )

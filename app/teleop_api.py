@@ -15,7 +15,7 @@ from typing import Annotated, Literal, TypeVar
 
 from fastapi import APIRouter, HTTPException, Query
 from fastapi import Path as PathParam
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool  # strict: 1 or "yes" is no switch
 
 from app.contract import Route, errors
 from app.loops import FRICTIONS
@@ -68,11 +68,11 @@ LabelIn = EventIn | PhaseIn
 
 
 class RunIn(_Strict):
-    running: bool | None = Field(None, description="true: run, false: pause, null or left out: flip")
+    running: StrictBool | None = Field(None, description="true: run, false: pause, null or left out: flip")
 
 
 class GripperIn(_Strict):
-    closed: bool | None = Field(None, description="true: close, false: open, null or left out: flip")
+    closed: StrictBool | None = Field(None, description="true: close, false: open, null or left out: flip")
 
 
 class NudgeIn(_Strict):
@@ -200,7 +200,7 @@ def teleop_router(teleop: Teleop) -> APIRouter:
 
     @router.post("/mode", response_model=TeleopOut, responses=errors(409, 504, body=True))
     def mode(body: EpisodeIn | None = None) -> TeleopOut | None:
-        """Teleop mode without recording: a fresh episode at real-time speed."""
+        """Teleop mode without recording: a fresh episode, paced in real time at the session's rate."""
         body = body or EpisodeIn()
         _call(lambda: teleop.enter(body.seed, body.friction, None))
         return status()

@@ -54,7 +54,7 @@ def test_every_error_is_documented_as_one_line(api):
     """No FastAPI HTTPValidationError left: every 4xx and 5xx of every operation is an ErrorOut, 422
     is documented wherever there is input, 400 and 413 wherever there is a body."""
     _, operations, _ = api
-    assert len(operations) == 39
+    assert len(operations) == 45
     for op in operations:
         responses = op.definition.raw["responses"]
         errors = {c: r for c, r in responses.items() if c.startswith(("4", "5"))}
