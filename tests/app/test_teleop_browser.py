@@ -1,12 +1,19 @@
-"""Headless Chromium drives the teleop panel: "Teleop mode", then a held "+z" button lifts the robot."""
+"""Headless Chromium drives teleop: the viser panel ("Teleop mode", a held "+z" button lifts the
+robot), and the page's own Teleop panel and keys over the JSON API."""
 
 from __future__ import annotations
 
 import time
 
 import pytest
-from chromium import CHROMIUM, FLAGS, needs_chromium
+from chromium import CHROMIUM, FLAGS, chromium_context, needs_chromium
+from standin_loop import make_stack
 from test_teleop_app import rig, wait_for  # noqa: F401  (rig: the stack with teleop mounted)
+
+from app.session import State
+from app.teleop import TeleopAppConfig
+from tract_core.data.lerobot import LeRobotDataset
+from tract_core.teleop import RecState
 
 LONG = 120_000  # [ms] software WebGL on a busy 2-core machine renders a frame in ~0.1-1 s
 
@@ -58,3 +65,56 @@ def test_holding_a_button_in_the_browser_moves_the_robot(rig, tmp_path):  # noqa
             browser.close()
     assert raised >= 0.02 - 1e-9  # at least one 2 cm step (software WebGL slows the page's repeat timer)
     assert env_tcp > z0 + 0.015  # and the robot went up
+
+
+def test_the_pages_teleop_panel_and_keys_drive_teleop(tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    stack = make_stack(tmp_path, teleop=TeleopAppConfig(datasets=tmp_path / "data"))
+    teleop, session = stack.teleop, stack.session
+
+    def st():
+        return teleop.loop.status()
+
+    try:
+        with sync_api.sync_playwright() as pw, chromium_context(pw) as (browser, guard):
+            page = browser.new_page()
+            page.goto(stack.url, timeout=LONG)
+            page.wait_for_selector("#teleop-keys li", state="attached", timeout=LONG)  # /api/teleop/controls
+            page.click("button[data-teleop='mode']")
+            wait_for(lambda: teleop.active and st().tick > 3)
+            page.select_option("#teleop-rate", "0.5")
+            wait_for(lambda: session.status.rate == 0.5)
+            page.click("button[data-teleop='run'][data-body*='false']")  # Pause
+            wait_for(lambda: session.status.state is State.PAUSED)
+            page.wait_for_function(
+                "document.getElementById('teleop-status').dataset.sim === 'paused'", timeout=LONG
+            )
+            z = st().target[2]
+            page.click("#teleop h2")  # the focus on the page, in no field
+            page.keyboard.press("u")  # +z by the page's step (5 mm)
+            wait_for(lambda: st().target[2] > z)
+            assert st().target[2] == pytest.approx(z + 0.005)
+            page.keyboard.press("p")
+            wait_for(lambda: session.status.state is State.RUNNING)
+            page.click("button[data-teleop='gripper'][data-body*='true']")
+            wait_for(lambda: st().gripper == 1.0)
+            page.click("button[data-teleop='record']")
+            wait_for(lambda: st().frames > 3)
+            page.keyboard.press("n")
+            wait_for(lambda: st().label == 1)
+            page.keyboard.press("x")
+            wait_for(lambda: st().recording is RecState.STOPPED)
+            page.click("button[data-teleop='save']")
+            wait_for(lambda: st().recording is RecState.IDLE)
+            saved = LeRobotDataset(teleop.dataset_path("teleop"))
+            assert saved.episodes["phase_sequence"].to_list() == [[0, 1]]
+            page.locator("#teleop-dataset").press_sequentially("pz")  # typing in a field is not a key
+            time.sleep(0.5)
+            assert session.status.state is State.RUNNING and page.locator("#teleop-error").is_hidden()
+            guard.check()  # before the refusal below, whose 409 the console reports
+            teleop.owner = 7  # a viser tab drives teleop: the page's requests are refused, with the reason
+            page.click("button[data-teleop='label'][data-body*='next']")
+            page.wait_for_selector("#teleop-error:not([hidden])", timeout=LONG)
+            assert "driven by viser client 7" in page.inner_text("#teleop-error")
+    finally:
+        stack.close()
