@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from mink.lie import SO3
 
 from tract_core.data.lerobot import LeRobotDataset, phase_runs
+from tract_core.eval.judge import TrialJudge
 from tract_core.sim.env import EnvConfig, WipeEnv
 from tract_core.spaces import R_REF
 from tract_core.task_graph import WIPING_GRAPH, Phase
@@ -70,6 +71,15 @@ def test_attractor_follows_the_target_at_bounded_speed(loop):
     np.testing.assert_allclose(prev, target, atol=1e-9)
     ee = loop.env.data.site_xpos[loop.env.ids.tcp_site]
     assert np.linalg.norm(ee - target) < 0.015  # the 1 kHz impedance controller took the TCP there
+
+
+def test_info_is_the_last_steps_env_info_a_trial_judge_reads(loop):
+    loop.reset(seed=0)
+    rec = loop.tick()
+    info = loop.info  # what the session's TrialJudge reads of a judged loop (ControlLoop.info)
+    assert (info["oracle_phase"], info["dirt_remaining"]) == (rec.oracle_phase, rec.dirt_remaining)
+    assert info["tool_returned"] is False and info["grasped"] is False
+    assert TrialJudge().update(rec, loop.done, loop.done_reason, loop.info) is None  # not ended
 
 
 def test_workspace_clamp_holds_the_attractor_at_the_box(loop):

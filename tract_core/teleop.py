@@ -503,6 +503,12 @@ class TeleopLoop:
         return index
 
     @property
+    def info(self) -> dict:
+        """The env's info after the last step (as ``ControlLoop.info``): what a ``TrialJudge`` reads."""
+        with self._lock:
+            return self._info
+
+    @property
     def target(self) -> np.ndarray:
         """(7,) position + wxyz that the attractor heads for (the position boxed into the workspace)."""
         with self._lock:
