@@ -400,7 +400,9 @@ def test_one_demonstration_in_the_browser_succeeds_and_is_saved(rig, tmp_path): 
         op.select_step(COARSE)
         op.run()
         op.wait_sim(lambda: not teleop.loop.info.get("grasped", True), 2.0, "release")
+        op.pause()  # the fingers open meanwhile; keys are slowest while the page draws a moving arm
         op.height(w.retract_z, tol=0.01)
+        op.run()
         op.wait_sim(lambda: judge.verdict is not None, 6.0, "the judge's verdict")
         op.key("X")
         op.shot("placed")
