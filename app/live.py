@@ -53,7 +53,7 @@ class LiveView:
         env = loop.env
         if env.model is not self.scene.model:
             self.scene.build(env.model, env.data)
-        self.scene.update(env.data, None, env.dirt_version)
+        self.scene.update(env.data, None, env.dirt_version, flush=True)
         self.plots.clear()
         self.plots.refresh(force=True)
 
@@ -76,6 +76,8 @@ class LiveView:
         costs.ticks += 1
 
     def end(self, loop: Loop | None, status: Status) -> None:
+        if loop is not None:
+            self.scene.update(loop.env.data, None, loop.env.dirt_version, flush=True)
         self.plots.refresh(force=True)
 
     def _show_cameras(self, rec: TickRecord) -> None:

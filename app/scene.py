@@ -4,13 +4,15 @@ viser has no MJCF loader, so the scene is built from ``model.geom_*`` / ``model.
 per body carrying its geoms as children, so a tick moves only the bodies that move (one
 ``server.atomic()`` batch). The browser renders the full Panda visual meshes (geom groups of
 :data:`~tract_core.sim.scene.DASHBOARD_GEOMGROUP`); the policy cameras never see them. A textured
-box (the board) carries its texture as an image on its top face, resent only when the texture
-changed. The attractor frame, the actual TCP frame and the integrator's correction (the
-translation of Exp(Δξ) in Eq. 12, from T^TE to T^cmd) are drawn over the robot.
+box (the board) carries its texture as an image on its top face, resent when the texture changed,
+at most ``texture_hz`` times a second. The attractor frame, the actual TCP frame and the
+integrator's correction (the translation of Exp(Δξ) in Eq. 12, from T^TE to T^cmd) are drawn over
+the robot.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import mujoco
@@ -31,6 +33,9 @@ class SceneViewConfig:
     groups: tuple[int, ...] = DASHBOARD_GEOMGROUP  # geom group g is drawn when groups[g] is truthy
     arrow_gain: float = 5.0  # the correction arrow is drawn this many times its true length
     plane_half: float = 2.0  # [m] drawn size of an infinite plane
+    # a texture change (the board while it is wiped) is resent at most this often: each resend is a
+    # PNG encode on the server and a decode plus texture upload in every tab (docs/dashboard.md)
+    texture_hz: float = 5.0
     root: str = "/world"
 
 
@@ -46,6 +51,7 @@ class SceneView:
         self._dynamic_frames: list[viser.FrameHandle] = []
         self._textures: list[tuple[viser.ImageHandle, np.ndarray]] = []
         self._texture_version: int | None = None
+        self._texture_sent = -float("inf")
         scene = server.scene
         self._ee = scene.add_frame("/tcp", axes_length=0.07, axes_radius=0.004, origin_radius=0.008)
         self._attractor = scene.add_frame(
@@ -117,17 +123,22 @@ class SceneView:
             )
             self._textures.append((handle, texture))
 
-    def update(self, data: mujoco.MjData, rec: TickRecord | None, texture_version: int | None) -> None:
-        """Move the bodies and frames; resend textures when ``texture_version`` changed."""
+    def update(
+        self, data: mujoco.MjData, rec: TickRecord | None, texture_version: int | None, flush: bool = False
+    ) -> None:
+        """Move the bodies and frames; resend textures when ``texture_version`` changed, at most
+        ``texture_hz`` times a second unless ``flush`` (a run's first and last view)."""
         with self.server.atomic():
             pos, quat = data.xpos[self._dynamic], data.xquat[self._dynamic]
             for i, frame in enumerate(self._dynamic_frames):
                 frame.position = pos[i]
                 frame.wxyz = quat[i]
-            if texture_version != self._texture_version:
+            now = time.perf_counter()
+            due = flush or now - self._texture_sent >= 1.0 / self.config.texture_hz
+            if texture_version != self._texture_version and due:
                 for handle, texture in self._textures:
                     handle.image = texture
-                self._texture_version = texture_version
+                self._texture_version, self._texture_sent = texture_version, now
             if rec is not None:
                 self._overlays(rec)
 

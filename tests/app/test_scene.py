@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 
 import cv2
 import mujoco
@@ -94,3 +95,34 @@ def test_texture_is_resent_only_when_its_version_changes(world):
     assert len(first) == 1 and len(unchanged) == 0 and len(second) == 1
     np.testing.assert_array_equal(first[0][:10, :20], np.full((10, 20, 3), (0, 0, 255)))
     np.testing.assert_array_equal(second[0], texture)
+
+
+def test_a_changing_texture_is_resent_at_most_texture_hz(world):
+    """The board changes on every tick of a wipe; it is resent at the cap, and in full at a flush."""
+    server, view, model, data = world
+    ids = SceneIds.of(model)
+    adr, n = model.tex_adr[ids.dirt_tex], model.tex_width[ids.dirt_tex]
+    texture = model.tex_data[adr : adr + n * n * 3].reshape(n, n, 3)
+    default = view.config
+    view.config = replace(default, texture_hz=1e-3)  # one resend per 1000 s: every later one waits
+
+    def sent(messages: list[dict]) -> int:
+        return sum(m["type"] == "SceneNodeUpdateMessage" and m["name"].endswith("/texture") for m in messages)
+
+    async def watch() -> list[int]:
+        ws = await connect(server.get_port())
+        await receive(ws, 0.5)
+        counts = []
+        for version, flush in ((10, True), (11, False), (12, False), (13, True)):
+            texture[:5, :5] = version
+            view.update(data, None, texture_version=version, flush=flush)
+            counts.append(sent(await receive(ws, 0.3)))
+        await ws.close()
+        return counts
+
+    try:
+        counts = asyncio.run(watch())
+    finally:
+        view.config = default
+    assert counts == [1, 0, 0, 1]  # a flush goes out, the next two changes wait, the next flush does not
+    assert view._texture_version == 13
