@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import viser
 
 from app.loops import FRICTIONS, VARIANTS, Catalog
 from app.session import Loop, RunConfig, Session, Speed, Status
+from app.throttle import Throttle
 from tract_core.telemetry import TickRecord
 from tract_core.world import SCENES
 
@@ -22,7 +22,7 @@ class ControlPanel:
     def __init__(self, server: viser.ViserServer, session: Session, catalog: Catalog) -> None:
         self.session = session
         self.catalog = catalog
-        self._last_status = 0.0
+        self._status_due = Throttle(2.0)
         gui = server.gui
         run = session.status.run
         self.status = gui.add_markdown("**idle**")
@@ -89,9 +89,7 @@ class ControlPanel:
         self.checkpoint.options = self._checkpoint_options()
 
     def tick(self, loop: Loop, rec: TickRecord) -> None:
-        now = time.perf_counter()
-        if now - self._last_status > 0.5:
-            self._last_status = now
+        if self._status_due.due():
             self.show(self.session.status)
 
     def end(self, loop: Loop | None, status: Status) -> None:

@@ -16,6 +16,7 @@ import viser
 from app.plots import PlotConfig, PlotPanel
 from app.scene import SceneView, SceneViewConfig
 from app.session import Costs, Loop, RunConfig, Status
+from app.throttle import Throttle
 from tract_core.telemetry import TickRecord
 
 
@@ -45,8 +46,8 @@ class LiveView:
             self.plots = PlotPanel(server.gui, self.config.plots)
         self._camera_tab = cameras
         self._cameras: dict[str, viser.GuiImageHandle] = {}
-        self._last_scene = 0.0
-        self._last_camera = 0.0
+        self._scene_due = Throttle(self.config.scene_hz)
+        self._camera_due = Throttle(self.config.camera_hz)
         self.costs = Costs(parts=("plots", "scene", "cameras"))
 
     def begin(self, loop: Loop, run: RunConfig) -> None:
@@ -58,19 +59,17 @@ class LiveView:
         self.plots.refresh(force=True)
 
     def tick(self, loop: Loop, rec: TickRecord) -> None:
-        c, costs = self.config, self.costs
+        costs = self.costs
         t0 = time.perf_counter()
         self.plots.push(rec)
         self.plots.refresh()
         t1 = time.perf_counter()
         costs.add("plots", t1 - t0)
-        if t1 - self._last_scene >= 1.0 / c.scene_hz:
-            self._last_scene = t1
+        if self._scene_due.due():
             self.scene.update(loop.env.data, rec, loop.env.dirt_version)
         t2 = time.perf_counter()
         costs.add("scene", t2 - t1)
-        if rec.images and t2 - self._last_camera >= 1.0 / c.camera_hz:
-            self._last_camera = t2
+        if rec.images and self._camera_due.due():
             self._show_cameras(rec)
         costs.add("cameras", time.perf_counter() - t2)
         costs.ticks += 1

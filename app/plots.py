@@ -13,13 +13,13 @@ sends the plots, at most ``hz`` times per wall-clock second whatever the tick ra
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
 import viser
 from viser import uplot
 
+from app.throttle import Throttle
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.telemetry import TickRecord
 
@@ -60,7 +60,7 @@ class PlotPanel:
         self._k = np.full(c.horizon + 1, np.nan)
         self._epoch: int | None = None
         self._dirty = False
-        self._last_refresh = 0.0
+        self._due = Throttle(self.config.hz)
         self.refreshes = 0
         x = np.zeros(1)
         nan = np.full(1, np.nan)
@@ -157,10 +157,8 @@ class PlotPanel:
 
     def refresh(self, force: bool = False) -> bool:
         """Send the plots if new ticks arrived and the rate cap allows; returns whether it sent."""
-        now = time.perf_counter()
-        if not self._dirty or (not force and now - self._last_refresh < 1.0 / self.config.hz):
+        if not self._dirty or not self._due.due(force):
             return False
-        self._last_refresh = now
         self._dirty = False
         ordered = self._ordered()
         recent = ordered[-self.config.window :]

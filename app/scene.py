@@ -12,7 +12,6 @@ the robot.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import mujoco
@@ -20,6 +19,7 @@ import numpy as np
 import trimesh
 import viser
 
+from app.throttle import Throttle
 from tract_core.sim.scene import DASHBOARD_GEOMGROUP
 from tract_core.telemetry import TickRecord
 
@@ -51,7 +51,7 @@ class SceneView:
         self._dynamic_frames: list[viser.FrameHandle] = []
         self._textures: list[tuple[viser.ImageHandle, np.ndarray]] = []
         self._texture_version: int | None = None
-        self._texture_sent = -float("inf")
+        self._texture_due = Throttle(self.config.texture_hz)
         scene = server.scene
         self._ee = scene.add_frame("/tcp", axes_length=0.07, axes_radius=0.004, origin_radius=0.008)
         self._attractor = scene.add_frame(
@@ -133,12 +133,10 @@ class SceneView:
             for i, frame in enumerate(self._dynamic_frames):
                 frame.position = pos[i]
                 frame.wxyz = quat[i]
-            now = time.perf_counter()
-            due = flush or now - self._texture_sent >= 1.0 / self.config.texture_hz
-            if texture_version != self._texture_version and due:
+            if texture_version != self._texture_version and self._texture_due.due(flush):
                 for handle, texture in self._textures:
                     handle.image = texture
-                self._texture_version, self._texture_sent = texture_version, now
+                self._texture_version = texture_version
             if rec is not None:
                 self._overlays(rec)
 

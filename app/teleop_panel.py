@@ -11,7 +11,6 @@ suggestion, a label timeline for corrections, and the dataset's episodes. Every 
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +23,7 @@ from app.session import Loop, RunConfig, Session, Status
 from app.teleop import NAMES, Teleop
 from app.teleop_input import MOVES, SHORTCUTS, move_delta, shortcuts_markdown
 from app.teleop_text import episodes_markdown, rate_label, status_markdown
+from app.throttle import Throttle
 from tract_core.errors import UsageError
 from tract_core.telemetry import TickRecord
 from tract_core.teleop import TELEOP, RecState, Refused
@@ -51,7 +51,7 @@ class TeleopPanel:
         self.server, self.teleop, self.session = server, teleop, session
         c = teleop.config
         gui = server.gui
-        self._last_panel = 0.0
+        self._panel_due = Throttle(c.panel_hz)
         self._dragging = False
         self._shown_target: np.ndarray | None = None
         self._red = False
@@ -309,10 +309,8 @@ class TeleopPanel:
                 self.gizmo.position, self.gizmo.wxyz = target[:3], target[3:]
 
     def refresh(self, force: bool = False) -> None:
-        now = time.perf_counter()
-        if not force and now - self._last_panel < 1.0 / self.teleop.config.panel_hz:
+        if not self._panel_due.due(force):
             return
-        self._last_panel = now
         t, loop = self.teleop, self.teleop.built
         st = loop.status() if loop is not None else None
         sim = self.session.status

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-from dataclasses import replace
 
 import cv2
 import mujoco
@@ -12,7 +11,7 @@ import pytest
 import viser
 
 from app.rerun_viewer import free_port
-from app.scene import SceneView
+from app.scene import SceneView, SceneViewConfig
 from app.viser_client import connect, receive
 from tract_core.sim.scene import DASHBOARD_GEOMGROUP, SceneIds, build_model
 from tract_core.telemetry import TickRecord
@@ -99,12 +98,13 @@ def test_texture_is_resent_only_when_its_version_changes(world):
 
 def test_a_changing_texture_is_resent_at_most_texture_hz(world):
     """The board changes on every tick of a wipe; it is resent at the cap, and in full at a flush."""
-    server, view, model, data = world
+    _, _, model, data = world
     ids = SceneIds.of(model)
     adr, n = model.tex_adr[ids.dirt_tex], model.tex_width[ids.dirt_tex]
     texture = model.tex_data[adr : adr + n * n * 3].reshape(n, n, 3)
-    default = view.config
-    view.config = replace(default, texture_hz=1e-3)  # one resend per 1000 s: every later one waits
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    view = SceneView(server, SceneViewConfig(texture_hz=1e-3))  # one resend per 1000 s: every later one waits
+    view.build(model, data)
 
     def sent(messages: list[dict]) -> int:
         return sum(m["type"] == "SceneNodeUpdateMessage" and m["name"].endswith("/texture") for m in messages)
@@ -123,6 +123,6 @@ def test_a_changing_texture_is_resent_at_most_texture_hz(world):
     try:
         counts = asyncio.run(watch())
     finally:
-        view.config = default
+        server.stop()
     assert counts == [1, 0, 0, 1]  # a flush goes out, the next two changes wait, the next flush does not
     assert view._texture_version == 13
