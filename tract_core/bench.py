@@ -12,6 +12,7 @@ import importlib
 import json
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -49,6 +50,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="seeds SEED..SEED+N-1 (world checks)")
     parser.add_argument("--workers", type=int, default=1, help="processes (world checks)")
     parser.add_argument("--minutes", type=float, default=8.0, help="duration (soak)")
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        help="checkpoint root whose T_F control tick is timed beside the shipped one (policy)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,9 +16,10 @@ from tract_core.policy.synthetic import synthetic_episode
 EPISODE = 1  # the toy episode with the P4 -> P2 re-wipe
 
 
-def _model(cfg: PolicyConfig, arch: str) -> TractModel:
+def _model(cfg: PolicyConfig, arch: str, rework_evidence: str = "trunk") -> TractModel:
     torch.manual_seed(0)
-    return build_model(PolicyConfig.from_dict({**cfg.to_dict(), "arch": arch})).eval()
+    fields = {**cfg.to_dict(), "arch": arch, "rework_evidence": rework_evidence}
+    return build_model(PolicyConfig.from_dict(fields)).eval()
 
 
 def _raw_episode(cfg: PolicyConfig, length: int):
@@ -30,16 +31,21 @@ def _obs(ep, cfg: PolicyConfig, t: int) -> dict:
     return {"pixels": {c: ep.images[c][t] for c in cfg.cameras}, "agent_pos": ep.state[t]}
 
 
-@pytest.mark.parametrize("arch", ["act_phase", "flat", "tract"])
-def test_run_time_evidence_equals_the_training_unroll_of_h_ep(arch: str, toy_data) -> None:
+@pytest.mark.parametrize(
+    ("arch", "rework_evidence"),
+    [("act_phase", "trunk"), ("flat", "trunk"), ("tract", "trunk"), ("tract", "ink")],
+)
+def test_run_time_evidence_equals_the_training_unroll_of_h_ep(
+    arch: str, rework_evidence: str, toy_data
+) -> None:
     data, cfg = toy_data
-    model = _model(cfg, arch)
+    model = _model(cfg, arch, rework_evidence)
     T = int(data.lengths[EPISODE])
     batch = data.batch(np.array([[EPISODE, 0]]), T, np.zeros(1, np.int64))
     with torch.no_grad():
         memory = model.encode(*(batch[k][0] for k in ("images", "state", "exec_hist", "exec_mask")))
         h_ep = model.phase_heads.episode(batch["ep_lowdim"], batch["ep_len"], T)[0]
-        train = model.evidence(memory, h_ep, batch["prev_phase"][0])
+        train = model.evidence(memory, h_ep, batch["prev_phase"][0], batch["images"][0], batch["state"][0])
 
     ep = _raw_episode(cfg, T)
     policy = TractPolicy(model, model.cfg, device="cpu")

@@ -7,7 +7,7 @@ import pytest
 
 from tract_core.sim.env import EnvConfig, WipeEnv
 from tract_core.sim.expert import ExpertConfig
-from tract_core.sim.inspection import _LUMA, board_pixels, read_ink
+from tract_core.sim.inspection import _LUMA, board_pixels, read_ink, visible_ink_cm2
 
 THRESHOLD = ExpertConfig().rework_ink_cm2
 
@@ -100,3 +100,19 @@ def test_the_arm_over_the_board_reads_as_ink(env):
     env.reset(seed=0)
     env.dirt.keep(np.zeros_like(env.dirt.mask))
     assert read_ink(env.render_camera("overhead"), env.config.scene).area_cm2 > 10 * THRESHOLD
+
+
+def test_visible_ink_of_a_frame_stack_is_read_ink_of_each_frame(env):
+    """The ink target of training (``visible_ink_cm2`` over [T, S, S, 3]) is the expert's reading."""
+    sc = env.config.scene
+    env.reset(seed=1)
+    dirty = env.render_camera("overhead")
+    env.dirt.keep(np.zeros_like(env.dirt.mask))
+    clean = env.render_camera("overhead")
+    spotted = clean.copy()
+    spotted[30:33, 30:33] = (0.4 * spotted[30:33, 30:33]).astype(np.uint8)
+    frames = np.stack([dirty, clean, spotted])
+    areas = visible_ink_cm2(frames, sc)
+    assert areas.shape == (3,)
+    np.testing.assert_allclose(areas, [read_ink(f, sc).area_cm2 for f in frames], rtol=1e-12)
+    assert areas[0] > 10.0 and areas[1] < areas[2]

@@ -27,6 +27,7 @@ TINY_POLICY = {
     "vae_layers": 1,
     "manager_dim": 16,
     "prev_emb_dim": 4,
+    "rework_evidence": "ink",  # the path with the most Manager terms (the ink reader's dense target)
     "dropout": 0.0,
 }
 TINY_TRAIN = {

@@ -258,3 +258,54 @@ def test_calib_data_recalibrates_on_held_out_demos(runs, tiny_dataset, tiny_conf
     assert all(np.array_equal(ref[k], got[k]) for k in ref)
     assert json.loads((out / "run.json").read_text())["calib_data"] == str(held.resolve())
     assert run_cli(argv) == 0 and "already trained" in capsys.readouterr().err
+
+
+def test_init_from_keeps_the_nominal_stages_and_reproduces_the_manager_fit(
+    runs, tiny_dataset, tiny_configs, tmp_path, capsys
+):
+    """--init-from a finished run: its nominal weights kept, the Manager stage, calibration and
+    integrator refitted from the same initial Manager parameters, so the result is the run itself."""
+    out = tmp_path / "again"
+    argv = [*train_argv(tiny_dataset, "tract", out, tiny_configs), "--init-from", str(runs["tract"])]
+    assert run_cli(argv) == 0
+    ref, got = _weights(runs["tract"]), _weights(out)
+    for k in ref:
+        np.testing.assert_array_equal(ref[k], got[k], err_msg=k)
+    stages = {r["stage"] for r in read_metrics(out)}
+    assert stages == {"manager"}  # nothing before the freeze was trained again
+    assert json.loads((out / "stages" / "N3" / "summary.json").read_text())["kept_from"] == "--init-from"
+    extra = json.loads((out / "config.json").read_text())["extra"]
+    assert extra["manager"] == json.loads((runs["tract"] / "config.json").read_text())["extra"]["manager"]
+    assert "--init-from" in (out / "command.txt").read_text()
+
+
+def test_init_from_may_change_only_the_manager_fields(runs, tiny_dataset, tiny_configs, tmp_path, capsys):
+    policy, train = tiny_configs
+    trunk = tmp_path / "trunk.json"
+    trunk.write_text(json.dumps({**json.loads(policy.read_text()), "rework_evidence": "trunk"}))
+    out = tmp_path / "trunk"
+    argv = [*train_argv(tiny_dataset, "tract", out, (trunk, train)), "--init-from", str(runs["tract"])]
+    assert run_cli(argv) == 0
+    ref, got = _weights(runs["tract"]), _weights(out)
+    assert all(np.array_equal(ref[k], got[k]) for k in ref if not k.startswith("phase_heads."))
+    assert not any(k.startswith("phase_heads.ink.") for k in got)
+    assert load_checkpoint(out)[1].rework_evidence == "trunk"
+    capsys.readouterr()
+    wider = tmp_path / "wider.json"
+    wider.write_text(json.dumps({**json.loads(policy.read_text()), "d_model": 64}))
+    argv = [
+        *train_argv(tiny_dataset, "tract", tmp_path / "o1", (wider, train)),
+        "--init-from",
+        str(runs["tract"]),
+    ]
+    assert run_cli(argv) == 2
+    argv = [
+        *train_argv(tiny_dataset, "flat", tmp_path / "o2", tiny_configs),
+        "--init-from",
+        str(runs["tract"]),
+    ]
+    assert run_cli(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("tract train: error: ") for line in err)
+    assert "d_model cannot change" in err[0] and "is a tract checkpoint, not flat" in err[1]
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()

@@ -2,9 +2,11 @@ import numpy as np
 import pytest
 from synthetic_episodes import synthetic_episode, wiping_phases
 
+from tract_core.sim.inspection import visible_ink_cm2
+from tract_core.sim.scene import SceneConfig
 from tract_core.train.stats import NormStats, compute_stats
 from tract_core.train.timegrid import to_deployment_grid
-from tract_core.train.windows import WindowConfig, WindowDataset
+from tract_core.train.windows import WindowConfig, WindowDataset, hand_off_board
 from tract_core.world import CAMERAS
 
 H, K = 30, 10
@@ -172,3 +174,27 @@ def test_the_inspection_that_ends_in_a_rework_is_rework_evidence():
     assert not _sample(ds, last_p4 - 3, seq_len=4, lag=0)["rework"].any()
     # the lagged Manager still in P3 at the first P4 tick: P3 has no rework edge
     assert not _sample(ds, first_p4, seq_len=2, lag=1)["rework"].any()
+
+
+def test_the_ink_target_is_the_visible_ink_of_each_overhead_frame():
+    """ink_t = log(1 + visible ink [cm²]) of tick t's overhead frame; NaN when the view is not used."""
+    ep = to_deployment_grid(synthetic_episode(wiping_phases()), 30.0)
+    ep.images["overhead"][5, 6:10, 6:10] = 0  # a black spot on one frame reads as ink
+    ds = WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K))
+    want = np.log1p(visible_ink_cm2(ep.images["overhead"][3:8], SceneConfig()))
+    np.testing.assert_allclose(_sample(ds, 3, seq_len=5)["ink"], want, rtol=1e-6)
+    assert _sample(ds, 5)["ink"][0] > _sample(ds, 4)["ink"][0]
+    no_view = WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K, cameras=("external",)))
+    assert np.isnan(_sample(no_view, 3)["ink"]).all()
+
+
+def test_view_clear_is_the_hand_outside_the_board_square():
+    """view_clear: the end effector's (x, y) lies outside the board seen from above."""
+    sc = SceneConfig()
+    (cx, cy), h = sc.board_center, sc.board_half
+    state = np.zeros((4, 13), np.float32)
+    state[:, :2] = [[cx, cy], [cx + h - 0.01, cy], [cx - h - 0.05, cy], [cx, cy + h + 0.01]]
+    assert hand_off_board(state).tolist() == [False, False, True, True]
+    ep = to_deployment_grid(synthetic_episode(wiping_phases()), 30.0)
+    ds = WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K))
+    np.testing.assert_array_equal(_sample(ds, 3, seq_len=5)["view_clear"], hand_off_board(ep.state[3:8]))

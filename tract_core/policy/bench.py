@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -108,20 +109,20 @@ def _snapshot(obs: dict, info: dict) -> tuple[dict, dict]:
     return {"pixels": pixels, "agent_pos": obs["agent_pos"].copy()}, dict(info)
 
 
-def _control_tick(ticks: int, seed: int) -> dict:
+def _control_tick(ticks: int, seed: int, root: Path) -> dict:
     """One whole control tick of T_F: policy + Manager + ensemble + integrator + the loop's records.
 
-    The shipped TRACT checkpoint drives the real loop on the real scene (so the integrator sees real
+    The TRACT checkpoint under ``root`` drives the real loop on the real scene (so the integrator sees real
     motion). ``in_loop`` times each tick with the environment's own step subtracted, on the core that
     also simulates the world: physics and rendering evict the policy's weights from the caches every
     tick. ``replayed`` feeds the recorded observations back to a fresh loop and times the same ticks
     without the simulator in between, which is the tick a robot's controller runs when the world is
     real. The replay makes the same decisions, so its commands must equal the first pass's.
     """
-    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
+    from tract_core.eval.checkpoints import checkpoint_dir, load_policy
     from tract_core.sim.env import WipeEnv
 
-    loaded = load_policy(checkpoint_dir(default_checkpoint_root(), "TF"), device="cpu")
+    loaded = load_policy(checkpoint_dir(root, "TF"), device="cpu")
     env = WipeEnv(loaded.env_config(time_limit=ticks + 1))
     loop = loaded.loop(env, "TF")
     env_step, stepped, frames = env.step, [], []
@@ -160,6 +161,31 @@ def _control_tick(ticks: int, seed: int) -> dict:
     }
 
 
+def _control_ticks(ticks: int, seed: int, baseline: Path | None) -> dict:
+    """``control_tick_TF_ms`` of the shipped checkpoint and, given a baseline root, the baseline's,
+    timed in alternating thirds so that load from other processes falls on both alike."""
+    from tract_core.eval.checkpoints import default_checkpoint_root
+
+    roots = {"control_tick_TF_ms": default_checkpoint_root()}
+    if baseline is not None:
+        roots["control_tick_TF_ms_baseline"] = baseline
+    parts: dict[str, list[dict]] = {k: [] for k in roots}
+    for _ in range(3 if baseline is not None else 1):
+        for key, root in roots.items():
+            parts[key].append(_control_tick(ticks // (3 if baseline is not None else 1), seed, root))
+    out = {}
+    for key, runs in parts.items():
+        out[key] = {
+            "checkpoints": str(roots[key]),
+            "ticks": sum(r["ticks"] for r in runs),
+            **{
+                k: {p: round(float(np.median([r[k][p] for r in runs])), 3) for p in ("p50", "p99")}
+                for k in ("in_loop", "replayed")
+            },
+        }
+    return out
+
+
 def bench_policy(args: argparse.Namespace) -> dict:
     threads_before = torch.get_num_threads()
     data, _ = synthetic_dataset(PolicyConfig(image_size=args.image_size), episodes=1, seed=args.seed)
@@ -173,8 +199,8 @@ def bench_policy(args: argparse.Namespace) -> dict:
         "ticks_per_arch": TICKS * args.repeats,
         "targets_ms": {"p50": 5.0, "p99": 10.0},
         "archs": _latency(policies, data, args.repeats),
-        "control_tick_TF_ms": _control_tick(TICKS * args.repeats, args.seed),
     }
+    result.update(_control_ticks(TICKS * args.repeats, args.seed, getattr(args, "baseline", None)))
     torch.set_num_threads(TRAIN_THREADS)
     for arch, model in models.items():
         nominal = sum(p.numel() for p in model.nominal_parameters())

@@ -9,6 +9,9 @@ from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.world import CAMERAS
 
 ARCHS: tuple[str, ...] = ("act", "act_phase", "flat", "tract")
+REWORK_EVIDENCE: tuple[str, ...] = ("ink", "trunk")
+MANAGER_FIELDS: tuple[str, ...] = ("manager_dim", "prev_emb_dim", "rework_evidence")
+"""The fields that shape only the Manager's parameters: free to change when the nominal stages are kept."""
 """A0 ACT, A1 ACT + current phase, T_U flat phase-conditioned chunk, routed TRACT (T_P/T_R/T_F)."""
 
 
@@ -37,6 +40,7 @@ class PolicyConfig:
     # Manager trunk and heads (Eqs. 3-4)
     manager_dim: int = 64
     prev_emb_dim: int = 16
+    rework_evidence: str = "trunk"  # what A_rw reads: "trunk" (h_loc, h_ep) or "ink" (policy.phase_heads)
     # loss shapes (the weights live in losses.StageSpec)
     soft_boundary_sigma: float = 1.5  # queries; width of the soft boundary target y_t(k)
     alias_margin: float = 0.1  # normalised-L1 margin of the strict-alias term
@@ -50,6 +54,10 @@ class PolicyConfig:
             raise ValueError(f"arch must be one of {ARCHS}, got {self.arch!r}")
         if self.image_size % 16:
             raise ValueError("image_size must be a multiple of 16 (stride 4, then two stride-2 convs)")
+        if self.rework_evidence not in REWORK_EVIDENCE:
+            raise ValueError(f"rework_evidence must be one of {REWORK_EVIDENCE}: {self.rework_evidence!r}")
+        if self.uses_phase and self.rework_evidence == "ink" and "overhead" not in self.cameras:
+            raise ValueError('rework_evidence "ink" reads the overhead view; add it to cameras')
         if len(self.cnn_channels) != 2:
             raise ValueError("cnn_channels lists the two hidden conv widths")
         self.cameras = tuple(self.cameras)

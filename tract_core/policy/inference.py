@@ -41,16 +41,18 @@ class _Decode(nn.Module):
 
 
 class _Evidence(nn.Module):
-    """(s_t, a^exec_{t-1}), h_ep, M_t, c_{t-1} -> (h_ep', [phase logits, p_adv, e_rw])."""
+    """(s_t, a^exec_{t-1}), h_ep, M_t, c_{t-1}, views -> (h_ep', [phase logits, p_adv, e_rw])."""
 
     def __init__(self, model: TractModel) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, memory: Tensor, x: Tensor, h: Tensor, prev: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, memory: Tensor, x: Tensor, h: Tensor, prev: Tensor, images: Tensor
+    ) -> tuple[Tensor, Tensor]:
         heads = self.model.phase_heads
         h = heads.step(x, h)
-        ev = self.model.evidence(memory, h[0], prev)
+        ev = self.model.evidence(memory, h[0], prev, images, x[:, :STATE_DIM])
         probs = torch.sigmoid(torch.stack([ev.advance[0], ev.rework[0]]))
         return h, torch.cat([ev.phase[0], probs])
 
@@ -101,5 +103,5 @@ def trace_tick(model: TractModel, device: torch.device) -> TickGraphs:
     if model.phase_heads is not None:
         x = torch.randn(1, STATE_DIM + ACTION_DIM, generator=gen).to(device)
         h = torch.zeros(1, 1, cfg.manager_dim, device=device)
-        evidence = _freeze(_Evidence(model), (memory, x, h, phase), device)
+        evidence = _freeze(_Evidence(model), (memory, x, h, phase, images), device)
     return TickGraphs(encode, decode, evidence)

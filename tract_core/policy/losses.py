@@ -17,6 +17,9 @@ first, (1/|V_t|) Σ_{j∈V_t}, as Eq. 9 writes it, then over samples. Term defin
     overlap  L1 between chunks of consecutive ticks on the instants they share, same lineage only
     te       L1 between the ordinary-TE fusion of the sequence's chunks and the expert action
     phase / advance / rework   the Manager's CE and BCE terms (Eqs. 3-4)
+    ink      MSE of the ink reader's ι_t against log(1 + visible ink [cm²]) of the frame's overhead
+             view (tract_core.sim.inspection.read_ink), on every frame: the dense target behind e_rw
+             (policy.phase_heads; absent from "trunk" rework-evidence models)
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from torch import Tensor
 
 NOMINAL_STAGES: tuple[str, ...] = ("N0", "N1", "N2", "N3")
 STAGES: tuple[str, ...] = (*NOMINAL_STAGES, "manager")
-MANAGER_TERMS: frozenset[str] = frozenset({"phase", "advance", "rework"})
+MANAGER_TERMS: frozenset[str] = frozenset({"phase", "advance", "rework", "ink"})
 
 ARCH_TERMS: dict[str, frozenset[str]] = {
     "act": frozenset({"action", "kl"}),
@@ -58,7 +61,7 @@ _PRESETS: dict[str, dict[str, float]] = {
     "N1": _REFINE,
     "N2": {**_REFINE, "sb": 0.2},
     "N3": {**_REFINE, "sb_soft": 0.2},
-    "manager": {"phase": 1.0, "advance": 1.0, "rework": 1.0},
+    "manager": {"phase": 1.0, "advance": 1.0, "rework": 1.0, "ink": 1.0},
 }
 _ACT_N0 = {"action": 1.0, "kl": 10.0}  # ACT: L1 + kl_weight 10
 

@@ -81,11 +81,13 @@ class TractModel(nn.Module):
         """Flat/TRACT path output (6 arm + gripper logit) -> normalised 7-D action."""
         return torch.cat([raw[..., :6], self.norm.gripper_norm(torch.sigmoid(raw[..., 6:]))], dim=-1)
 
-    def evidence(self, memory: Tensor, h_ep: Tensor, prev_phase: Tensor) -> PhaseLogits:
-        """Raw phase logits, advance and rework logits from M_t, h_ep and c_{t-1} (Eqs. 3-4)."""
+    def evidence(
+        self, memory: Tensor, h_ep: Tensor, prev_phase: Tensor, images: Tensor, state: Tensor
+    ) -> PhaseLogits:
+        """Raw phase, advance and rework logits from M_t, h_ep, c_{t-1}, the views and s_t (Eqs. 3-4)."""
         if self.phase_heads is None:
             raise ValueError("act has no phase heads")
-        return self.phase_heads(self.phase_heads.local(memory), h_ep, prev_phase)
+        return self.phase_heads(self.phase_heads.local(memory), h_ep, prev_phase, images, state)
 
     # -- training -------------------------------------------------------------------------------
     def compute_losses(self, batch: dict[str, Tensor], stage: StageSpec) -> dict[str, Tensor]:
@@ -94,7 +96,10 @@ class TractModel(nn.Module):
         if missing:
             raise ValueError(f"arch {self.cfg.arch!r} has no loss terms {sorted(missing)}")
         terms = self._manager_terms(batch) if stage.name == "manager" else self._nominal_terms(batch, stage)
-        terms["total"] = sum(w * terms[k] for k, w in stage.weights.items())
+        weights = dict(stage.weights)
+        if self.cfg.rework_evidence == "trunk":
+            weights.pop("ink", None)  # the trunk design has no ink reader to supervise
+        terms["total"] = sum(w * terms[k] for k, w in weights.items())
         return terms
 
     def _inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -173,14 +178,26 @@ class TractModel(nn.Module):
         finally:
             self.encoder.train(was_training)
         h_ep = heads.episode(batch["ep_lowdim"], batch["ep_len"], T).flatten(0, 1)
-        out = heads(heads.local(memory), h_ep, batch["prev_phase"].flatten(0, 1))
-        return {
+        images = batch["images"].flatten(0, 1)
+        state = batch["state"].flatten(0, 1)
+        out = heads(heads.local(memory), h_ep, batch["prev_phase"].flatten(0, 1), images, state)
+        terms = {
             "phase": F.cross_entropy(out.phase, batch["phase"].flatten(0, 1)),
             "advance": F.binary_cross_entropy_with_logits(
                 out.advance, batch["advance"].flatten(0, 1).float()
             ),
-            "rework": F.binary_cross_entropy_with_logits(out.rework, batch["rework"].flatten(0, 1).float()),
         }
+        rework = F.binary_cross_entropy_with_logits(
+            out.rework, batch["rework"].flatten(0, 1).float(), reduction="none"
+        )
+        if out.ink is None:
+            terms["rework"] = rework.mean()
+        else:
+            # a reading is evidence only where the arm does not hide the board (policy.phase_heads)
+            clear = batch["view_clear"].flatten(0, 1).float()
+            terms["rework"] = (rework * clear).sum() / clear.sum().clamp(min=1.0)
+            terms["ink"] = F.mse_loss(out.ink, batch["ink"].flatten(0, 1))
+        return terms
 
 
 def build_model(cfg: PolicyConfig) -> TractModel:

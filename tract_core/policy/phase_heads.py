@@ -4,11 +4,30 @@
     h_ep  = GRU over (s_τ, a^exec_{τ-1}), τ = 0..t          episode state, causal from the start
     ℓ_t^phase = A_phase(h_loc, h_ep)                        raw phase logits, c̃_t = argmax (Eq. 3)
     p_t^adv   = σ(A_auth(h_loc, h_ep, Emb(c_{t-1})))        advance posterior (Eq. 4)
-    e_t^rw    = σ(A_rw(h_loc, h_ep, Emb(c_{t-1})))          rework evidence (an input of M, Eq. 5)
+    e_t^rw    = σ(A_rw(h_loc, h_ep, Emb(c_{t-1})))          rework evidence (an input of M, Eq. 5),
+                                                             PolicyConfig.rework_evidence = "trunk"
+    e_t^rw    = σ(A_rw(sg[ι_t], p_t, Emb(c_{t-1})))          with rework_evidence = "ink",
+    ι_t       = B(I_t^overhead)
 
 sg[·] stops gradients: M_t belongs to the frozen nominal encoder, and every parameter here is a
 Manager parameter (never in the nominal optimizer). The GRU reads only low-dimensional signals, so
 training unrolls it over the whole episode prefix exactly as the runtime carries it tick by tick.
+
+The paper leaves what e_rw reads open. The expert re-wipes when the overhead view at an inspection
+shows >= 1 cm² of ink (tract_core.sim.inspection.read_ink), so the evidence is a property of one
+image. Trained on the rework label alone, the "trunk" head has 26 positive inspections in 50
+demonstrations and learns which episodes re-wiped, not whether the board is dirty (docs/training.md).
+The "ink" design splits the two: B, a small convolutional reader of the overhead view, regresses
+ι_t ≈ log(1 + visible ink [cm²]) on every frame of every demonstration (a dense target: the ink
+falls from ~200 cm² to 0 over each wipe, tens of thousands of labelled frames), and A_rw maps the
+stopped-gradient scalar ι_t, the end-effector position p_t (state dims 0-2, normalised) and
+Emb(c_{t-1}) to e_rw with the rework label. A reading means something only when the arm is not
+between the camera and the board: while the tool lifts off after a pass the overhead view reads
+50-170 cm² of "ink" (the arm) whether the board is clean or not, and only from the inspection
+pose, off the board, does it read the residue (1.5-4.9 cm² before the held-out re-wipes, 0.1-1.2
+cm² before the returns). p_t tells A_rw which case it is in; with ι_t alone (the first "ink"
+design) e_rw stayed at 0.17-0.28 on every held-out inspection. A_rw sees four numbers and the
+phase, so it can learn where the reading is valid and a threshold, not recite the episodes.
 """
 
 from __future__ import annotations
@@ -22,6 +41,7 @@ from tract_core.policy.config import PolicyConfig
 from tract_core.spaces import ACTION_DIM, STATE_DIM
 
 EP_INPUT_DIM = STATE_DIM + ACTION_DIM
+INK_POSITION = 3  # ee_x, ee_y, ee_z: the leading state dims A_rw reads beside ι_t
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
@@ -33,6 +53,28 @@ class PhaseLogits:
     phase: Tensor  # [..., P] ℓ^phase
     advance: Tensor  # [...] logit of p^adv
     rework: Tensor  # [...] logit of e^rw
+    ink: Tensor | None = None  # [...] ι_t, the read log(1 + visible ink [cm²]) ("ink" evidence only)
+
+
+class InkReader(nn.Module):
+    """B: uint8 overhead view [N, 3, s, s] -> ι [N], three stride-2 3x3 convs, mean- and max-pooled.
+
+    Max pooling keeps a few inked pixels visible on a clean board (the 1 cm² rework threshold is
+    6-14 pixels of a 64 x 64 view); mean pooling carries the amount."""
+
+    def __init__(self, channels: tuple[int, int, int] = (16, 32, 32)) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(4, c), nn.ReLU()]
+            c_in = c
+        self.net = nn.Sequential(*layers)
+        self.out = nn.Linear(2 * c_in, 1)
+
+    def forward(self, image: Tensor) -> Tensor:
+        y = self.net(image.float().div(127.5).sub(1.0)).flatten(2)
+        return self.out(torch.cat([y.mean(-1), y.amax(-1)], -1))[..., 0]
 
 
 class PhaseHeads(nn.Module):
@@ -46,7 +88,9 @@ class PhaseHeads(nn.Module):
         self.prev_emb = nn.Embedding(P, e)  # Emb(c_{t-1})
         self.phase_head = _mlp(2 * m, m, P)
         self.auth_head = _mlp(2 * m + e, m, 1)
-        self.rework_head = _mlp(2 * m + e, m, 1)
+        self.ink_view = cfg.cameras.index("overhead") if cfg.rework_evidence == "ink" else None
+        self.ink = InkReader() if self.ink_view is not None else None
+        self.rework_head = _mlp((1 + INK_POSITION if self.ink is not None else 2 * m) + e, m, 1)
 
     def local(self, memory: Tensor) -> Tensor:
         """h_loc [N, m] from M_t [N, T, d] (gradient stopped at M_t)."""
@@ -69,11 +113,19 @@ class PhaseHeads(nn.Module):
         _, h = self.gru(x[:, None], h)
         return h
 
-    def forward(self, h_loc: Tensor, h_ep: Tensor, prev_phase: Tensor) -> PhaseLogits:
+    def forward(
+        self, h_loc: Tensor, h_ep: Tensor, prev_phase: Tensor, images: Tensor, state: Tensor
+    ) -> PhaseLogits:
+        """Eqs. 3-4 and e_rw; ``images`` the tick's uint8 views [N, V, 3, s, s], ``state`` s_t [N, 13]."""
         x = torch.cat([h_loc, h_ep], dim=-1)
-        xp = torch.cat([x, self.prev_emb(prev_phase)], dim=-1)
-        return PhaseLogits(
-            phase=self.phase_head(x),
-            advance=self.auth_head(xp)[..., 0],
-            rework=self.rework_head(xp)[..., 0],
-        )
+        emb = self.prev_emb(prev_phase)
+        xp = torch.cat([x, emb], dim=-1)
+        ink = None
+        if self.ink is not None:
+            ink = self.ink(images[:, self.ink_view])
+            where = state[:, :INK_POSITION]
+            rework = self.rework_head(torch.cat([ink.detach()[:, None], where, emb], dim=-1))[..., 0]
+        else:
+            rework = self.rework_head(xp)[..., 0]
+        advance = self.auth_head(xp)[..., 0]
+        return PhaseLogits(phase=self.phase_head(x), advance=advance, rework=rework, ink=ink)

@@ -109,7 +109,8 @@ class TractPolicy:
         x = self._tensor(np.concatenate([state, hist[-1]]))
         h = self._h_ep if self._h_ep is not None else self._h0
         prev = self.cfg.graph.initial if prev_phase is None else int(prev_phase)
-        self._h_ep, out = self._graphs.evidence(self._memory, x, h, torch.tensor([prev], device=self.device))
+        prev_t = torch.tensor([prev], device=self.device)
+        self._h_ep, out = self._graphs.evidence(self._memory, x, h, prev_t, images)
         out = out.float().cpu().numpy()
         logits = out[:-2]
         return PhaseEvidence(

@@ -42,12 +42,24 @@ def board_pixels(scene: SceneConfig, size: int, inset: float = 0.005) -> tuple[n
     return inside, xy, m
 
 
+def ink_fraction(images: np.ndarray, scene: SceneConfig) -> tuple[np.ndarray, np.ndarray, float]:
+    """Ink fraction f of every board pixel of overhead frames [..., S, S, 3]: (f [..., S, S], xy, m)."""
+    inside, xy, m = board_pixels(scene, images.shape[-2])
+    lum = images.astype(np.float64) @ _LUMA
+    clean = np.median(lum[..., inside], axis=-1)[..., None, None]
+    frac = np.clip((clean - lum) / (clean * (1.0 - INK_RATIO)), 0.0, 1.0) * inside
+    return frac, xy, m
+
+
+def visible_ink_cm2(images: np.ndarray, scene: SceneConfig) -> np.ndarray:
+    """Visible ink [cm²] of each overhead frame [..., S, S, 3] -> [...]."""
+    frac, _, m = ink_fraction(images, scene)
+    return frac.sum((-2, -1)) * m * m * 1e4
+
+
 def read_ink(image: np.ndarray, scene: SceneConfig, min_fraction: float = 0.25) -> InkReading:
     """Visible ink in an overhead frame; ``box`` spans the pixels with ink fraction ≥ ``min_fraction``."""
-    inside, xy, m = board_pixels(scene, image.shape[0])
-    lum = image.astype(np.float64) @ _LUMA
-    clean = float(np.median(lum[inside]))
-    frac = np.clip((clean - lum) / (clean * (1.0 - INK_RATIO)), 0.0, 1.0) * inside
+    frac, xy, m = ink_fraction(image, scene)
     area = float(frac.sum()) * m * m * 1e4
     inked = frac >= min_fraction
     if not inked.any():

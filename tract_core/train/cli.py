@@ -2,13 +2,18 @@
 
     tract train --data DIR --arch {act,act_phase,flat,tract} --out DIR
                 [--device auto|cpu|cuda] [--seed S] [--steps-scale F]
-                [--policy-config JSON] [--train-config JSON] [--calib-data DIR]
+                [--policy-config JSON] [--train-config JSON] [--calib-data DIR] [--init-from CKPT]
 
 OUT receives ``model.safetensors`` + ``config.json`` (policy hyperparameters, normalisation stats,
 fitted Manager and integrator parameters and the world it was trained in under ``extra``),
 ``command.txt``, ``metrics.jsonl`` and ``stages/`` (per-stage training state). Re-running the same
 command resumes from the last checkpoint; a finished run is left as it is. Under ``torchrun``
 (WORLD_SIZE > 1) every rank trains on its shard of each global batch and rank 0 writes.
+
+``--init-from CKPT`` keeps a trained checkpoint's nominal stages (its weights, normalisation and
+safety box; the paper freezes them before the Manager is fitted) and trains the Manager stage,
+its calibration and the integrator fit after them. Only the Manager's fields of PolicyConfig
+(``MANAGER_FIELDS``) may differ from the checkpoint's.
 """
 
 from __future__ import annotations
@@ -24,14 +29,16 @@ import numpy as np
 import torch
 
 from tract_core.errors import UsageError, read_json_object
-from tract_core.policy.checkpoint import save_checkpoint
-from tract_core.policy.config import ARCHS, PolicyConfig
-from tract_core.policy.model import build_model
+from tract_core.policy.checkpoint import load_checkpoint, save_checkpoint
+from tract_core.policy.config import ARCHS, MANAGER_FIELDS, PolicyConfig
+from tract_core.policy.model import TractModel, build_model
 from tract_core.policy.norm import fit_safety_box
 from tract_core.train.config import TrainConfig, default_train_config, override
 from tract_core.train.distributed import DistContext, barrier, init_distributed, shutdown
 from tract_core.train.loading import load_demonstrations
-from tract_core.train.pipeline import MetricsLog, RunContext, run_pipeline
+from tract_core.train.pipeline import MetricsLog, RunContext, keep_nominal_stages, run_pipeline
+from tract_core.train.stats import NormStats
+from tract_core.train.windows import WindowDataset
 
 RUN_FILE = "run.json"
 
@@ -51,6 +58,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--calib-data",
         type=Path,
         help="held-out demonstrations to calibrate the Manager on (default: the training data, as the paper)",
+    )
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        help="trained checkpoint of the same arch whose nominal stages are kept (refits the Manager)",
     )
     parser.add_argument(
         "--threads", type=int, default=0, help="CPU threads of PyTorch (0: its default; 1 wins on a busy box)"
@@ -77,6 +89,8 @@ def _identity(args: argparse.Namespace, policy: PolicyConfig, train: TrainConfig
         "policy": policy.to_dict(),
         "train": train.to_dict(),
     }
+    if args.init_from is not None:
+        identity["init_from"] = str(args.init_from.resolve())
     return json.loads(json.dumps(identity))
 
 
@@ -159,26 +173,55 @@ def run(args: argparse.Namespace) -> int:
         shutdown(dist)
 
 
+def _init_source(args: argparse.Namespace) -> tuple[TractModel, dict] | None:
+    """The --init-from checkpoint (model, its training summaries), checked against --arch."""
+    if args.init_from is None:
+        return None
+    model, cfg, extra = load_checkpoint(args.init_from)
+    if cfg.arch != args.arch:
+        raise UsageError(f"--init-from {args.init_from} is a {cfg.arch} checkpoint, not {args.arch}")
+    summaries = extra.get("training", {}).get("stages")
+    if not summaries:
+        raise UsageError(f"--init-from {args.init_from} records no training stages")
+    return model, summaries
+
+
+def _policy_config(
+    args: argparse.Namespace, train_cfg: TrainConfig, data: WindowDataset, source: TractModel | None
+) -> PolicyConfig:
+    """From the data and --policy-config, or (--init-from) the checkpoint's nominal fields."""
+    overrides = _read_json(args.policy_config)
+    if source is None:
+        fields = {
+            "arch": args.arch,
+            "horizon": train_cfg.window.horizon,
+            "exec_len": train_cfg.window.history,
+            "cameras": train_cfg.window.cameras,
+            "image_size": int(data.episodes[0].images.shape[-1]),
+            **overrides,
+            "norm": data.stats.to_dict(),
+            "safety_box": fit_safety_box(np.concatenate([e.raw_action for e in data.episodes])),
+        }
+        return PolicyConfig.from_dict(fields)
+    kept = source.cfg.to_dict()
+    defaults = PolicyConfig().to_dict()
+    fields = {**kept, **{k: defaults[k] for k in MANAGER_FIELDS}, **overrides}
+    changed = sorted(k for k in kept if k not in MANAGER_FIELDS and fields[k] != kept[k])
+    if changed:
+        raise ValueError(f"--init-from keeps the nominal stages, so {', '.join(changed)} cannot change")
+    return PolicyConfig.from_dict(fields)
+
+
 def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) -> int:
     progress = not args.no_progress and dist.main
-    data, world = load_demonstrations(args.data, train_cfg.window, progress=progress)
+    source = _init_source(args)
+    stats = NormStats.from_dict(source[0].cfg.norm) if source else None
+    data, world = load_demonstrations(args.data, train_cfg.window, progress=progress, stats=stats)
     calib = None
     if args.calib_data is not None:
         calib, _ = load_demonstrations(args.calib_data, train_cfg.window, progress=progress, stats=data.stats)
-    image_size = int(data.episodes[0].images.shape[-1])
     try:
-        policy_cfg = PolicyConfig.from_dict(
-            {
-                "arch": args.arch,
-                "horizon": train_cfg.window.horizon,
-                "exec_len": train_cfg.window.history,
-                "cameras": train_cfg.window.cameras,
-                "image_size": image_size,
-                **_read_json(args.policy_config),
-                "norm": data.stats.to_dict(),
-                "safety_box": fit_safety_box(np.concatenate([e.raw_action for e in data.episodes])),
-            }
-        )
+        policy_cfg = _policy_config(args, train_cfg, data, source[0] if source else None)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"bad policy configuration: {exc}") from exc
     window = train_cfg.window
@@ -207,6 +250,8 @@ def _train(args: argparse.Namespace, train_cfg: TrainConfig, dist: DistContext) 
     ctx = RunContext(
         out=out, dist=dist, metrics=MetricsLog(out / "metrics.jsonl", dist.main), progress=progress
     )
+    if source is not None:
+        keep_nominal_stages(model, source[0], train_cfg, source[1], ctx)
     extra = run_pipeline(model, data, train_cfg, ctx, calib)
     if dist.main:
         command = shlex.join(["tract", *sys.argv[1:]])

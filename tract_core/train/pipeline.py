@@ -227,6 +227,30 @@ def train_stage(
     return summary
 
 
+def keep_nominal_stages(
+    model: TractModel, source: TractModel, cfg: TrainConfig, summaries: dict, ctx: RunContext
+) -> list[str]:
+    """Write ``source``'s nominal weights into ``model`` and record every stage before "manager" as
+    finished, with the source run's summaries: the state a run of ``cfg`` reaches at the freeze.
+
+    The Manager parameters keep ``model``'s initial values: nominal stages never update them, so
+    this is what a full run with the same nominal weights would hand to the Manager stage.
+    """
+    theirs = source.state_dict()
+    mine = model.state_dict()
+    model.load_state_dict({k: v if k.startswith("phase_heads.") else theirs[k] for k, v in mine.items()})
+    kept = [s.name for s in cfg.stages if s.name != "manager"]
+    if ctx.dist.main:
+        params = stage_parameters(model, "N0")
+        for name in kept:
+            sdir = ctx.out / "stages" / name
+            sdir.mkdir(parents=True, exist_ok=True)
+            (sdir / "summary.json").write_text(json.dumps({**summaries[name], "kept_from": "--init-from"}))
+            save_stage_state(sdir, model, torch.optim.AdamW(params), summaries[name]["steps"], done=True)
+    barrier(ctx.dist)
+    return kept
+
+
 @torch.no_grad()
 def collect_evidence(
     model: TractModel, data: WindowDataset, chunk: int, device: torch.device
@@ -244,11 +268,13 @@ def collect_evidence(
         for _, b in data.episode_chunks(e, chunk):
             b = _to_device(b, device)
             L = b["state"].shape[1]
-            memory = model.encode(
-                *(b[k].flatten(0, 1) for k in ("images", "state", "exec_hist", "exec_mask"))
-            )
+            images, state = b["images"].flatten(0, 1), b["state"].flatten(0, 1)
+            memory = model.encode(images, state, *(b[k].flatten(0, 1) for k in ("exec_hist", "exec_mask")))
             h_ep = heads.episode(b["ep_lowdim"], b["ep_len"], L).flatten(0, 1)
-            per_prev = [model.evidence(memory, h_ep, torch.full((L,), c, device=device)) for c in range(P)]
+            per_prev = [
+                model.evidence(memory, h_ep, torch.full((L,), c, device=device), images, state)
+                for c in range(P)
+            ]
             raw.append(per_prev[0].phase.argmax(-1).cpu())
             adv.append(torch.stack([torch.sigmoid(p.advance) for p in per_prev], -1).cpu())
             rw.append(torch.stack([torch.sigmoid(p.rework) for p in per_prev], -1).cpu())

@@ -28,6 +28,12 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   the board instead of the dirt, so in closed loop a P4 chunk that drifted boardwards raised e_rw
   and the Manager re-wiped a clean board until the time limit (docs/training.md, "Benchmark v3").
 
+- the ink target: log(1 + visible ink [cm²]) of the tick's overhead frame, measured by
+  tract_core.sim.inspection (the measurement the expert's re-wipe decision uses), on every tick:
+  the dense supervision of the rework evidence's ink reader (policy.phase_heads); and
+  ``view_clear``, whether the hand is off the board so the overhead view shows all of it (the
+  "ink" design trains A_rw on those ticks only).
+
 The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
 command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
 Everything except the lag draw is precomputed once per episode; images stay uint8 in memory.
@@ -43,6 +49,8 @@ import torch
 
 from tract_core.data.episode import Episode
 from tract_core.routing import hard_boundary_target
+from tract_core.sim.inspection import visible_ink_cm2
+from tract_core.sim.scene import SceneConfig
 from tract_core.spaces import ACTION_DIM
 from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.train.stats import NormStats
@@ -68,6 +76,8 @@ class _EpisodeArrays:
     phase: np.ndarray  # [T]
     seg_prev: np.ndarray  # [T] phase of the segment before t's (t's own in the first segment)
     ends_in_rework: np.ndarray  # [T] t's segment is followed by a rework edge (say P4 -> P2)
+    ink: np.ndarray  # [T] log(1 + visible ink [cm²]) of the overhead frame, NaN without that view
+    view_clear: np.ndarray  # [T] the hand is off the board, so the overhead view shows all of it
     lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
     fut_idx: np.ndarray  # [T, H] clipped indices of t+j
     pad: np.ndarray  # [T, H] t+j past the end
@@ -94,6 +104,21 @@ def segment_ends_in_rework(phase: np.ndarray, rework: np.ndarray) -> np.ndarray:
     starts, seg = _segments(phase)
     ends = np.r_[rework[phase[starts[:-1]], phase[starts[1:]]], False]  # the last segment: no successor
     return ends[seg]
+
+
+def ink_target(ep: Episode, cameras: tuple[str, ...]) -> np.ndarray:
+    """log(1 + visible ink [cm²]) of every overhead frame (the ink term's target), NaN if not a view.
+
+    The board geometry is the fixed scene's; the randomised scene moves only the holder."""
+    if "overhead" not in cameras:
+        return np.full(len(ep), np.nan, np.float32)
+    return np.log1p(visible_ink_cm2(ep.images["overhead"], SceneConfig())).astype(np.float32)
+
+
+def hand_off_board(state: np.ndarray) -> np.ndarray:
+    """Whether the end effector (state dims 0-1) lies outside the board square seen from above."""
+    sc = SceneConfig()
+    return np.any(np.abs(state[:, :2] - np.asarray(sc.board_center)) > sc.board_half, axis=-1)
 
 
 def exec_history_indices(T: int, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -160,6 +185,8 @@ class WindowDataset:
             phase=phase,
             seg_prev=segment_predecessor(phase),
             ends_in_rework=segment_ends_in_rework(phase, self._rework),
+            ink=ink_target(ep, self.cfg.cameras),
+            view_clear=hand_off_board(ep.state),
             lowdim=np.concatenate([state, prev_cmd], axis=1),
             fut_idx=fut_idx,
             pad=pad,
@@ -204,6 +231,8 @@ class WindowDataset:
             if self.cfg.rework_on_lag:
                 rework |= self._rework[prev, label]
             parts["rework"].append(rework.astype(np.float32))
+            parts["ink"].append(a.ink[ticks])
+            parts["view_clear"].append(a.view_clear[ticks])
             prefixes.append(a.lowdim[: t0 + seq_len])
         out = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
         lens = np.array([len(p) for p in prefixes])
@@ -235,4 +264,6 @@ _SEQ_KEYS = (
     "k_star",
     "advance",
     "rework",
+    "ink",
+    "view_clear",
 )
