@@ -23,7 +23,8 @@ def _terms(model: TractModel, batch: dict, spec: StageSpec) -> dict[str, float]:
 def test_every_term_decreases_in_every_stage(arch: str, toy_data) -> None:
     data, cfg = toy_data
     torch.manual_seed(0)
-    model = build_model(type(cfg).from_dict({**cfg.to_dict(), "arch": arch}))
+    # "ink" rework evidence: the Manager stage then has every term there is (the reader's too)
+    model = build_model(type(cfg).from_dict({**cfg.to_dict(), "arch": arch, "rework_evidence": "ink"}))
     if not model.cfg.is_act:
         # start with every decoded attractor below the safety floor, so L_safe has work to do
         head = model.generator.shared if model.cfg.routed else model.generator.head
