@@ -169,10 +169,11 @@ def _control_ticks(ticks: int, seed: int, baseline: Path | None) -> dict:
     roots = {"control_tick_TF_ms": default_checkpoint_root()}
     if baseline is not None:
         roots["control_tick_TF_ms_baseline"] = baseline
+    rounds = 3 if baseline is not None else 1
     parts: dict[str, list[dict]] = {k: [] for k in roots}
-    for _ in range(3 if baseline is not None else 1):
+    for _ in range(rounds):
         for key, root in roots.items():
-            parts[key].append(_control_tick(ticks // (3 if baseline is not None else 1), seed, root))
+            parts[key].append(_control_tick(ticks // rounds, seed, root))
     out = {}
     for key, runs in parts.items():
         out[key] = {

@@ -38,9 +38,14 @@ class ImageTokenizer(nn.Module):
     def forward(self, images: Tensor) -> Tensor:
         """uint8 [N, V, 3, s, s] -> [N, V, (s/16)^2, d]."""
         N, V = images.shape[:2]
-        x = images.flatten(0, 1).float().div_(127.5).sub_(1.0)
+        x = unit_pixels(images.flatten(0, 1))
         y = self.net(x)
         return y.flatten(2).transpose(1, 2).reshape(N, V, -1, y.shape[1])
+
+
+def unit_pixels(images: Tensor) -> Tensor:
+    """uint8 pixels -> float in [-1, 1], the scaling every image reader of the model uses."""
+    return images.float().div_(127.5).sub_(1.0)
 
 
 class ObservationEncoder(nn.Module):

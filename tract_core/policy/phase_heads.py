@@ -38,6 +38,7 @@ import torch
 from torch import Tensor, nn
 
 from tract_core.policy.config import PolicyConfig
+from tract_core.policy.encoder import unit_pixels
 from tract_core.spaces import ACTION_DIM, STATE_DIM
 
 EP_INPUT_DIM = STATE_DIM + ACTION_DIM
@@ -73,7 +74,7 @@ class InkReader(nn.Module):
         self.out = nn.Linear(2 * c_in, 1)
 
     def forward(self, image: Tensor) -> Tensor:
-        y = self.net(image.float().div(127.5).sub(1.0)).flatten(2)
+        y = self.net(unit_pixels(image)).flatten(2)
         return self.out(torch.cat([y.mean(-1), y.amax(-1)], -1))[..., 0]
 
 
