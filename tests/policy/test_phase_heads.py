@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from policy_helpers import batch_of, tiny_config
 
@@ -119,3 +120,5 @@ def test_ink_rework_term_counts_only_the_ticks_with_a_clear_view(toy_data) -> No
         clear_flip = dict(batch)
         clear_flip["rework"] = torch.where(batch["view_clear"], 1.0 - batch["rework"], batch["rework"])
         assert not torch.allclose(base, model.compute_losses(clear_flip, spec)["rework"])
+    with pytest.raises(ValueError, match=r"rework evidence 'trunk'\) has no loss terms \['ink'\]"):
+        model.compute_losses(batch, StageSpec.preset("manager", "tract", rework_evidence="ink"))

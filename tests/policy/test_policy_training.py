@@ -33,7 +33,7 @@ def test_every_term_decreases_in_every_stage(arch: str, toy_data) -> None:
     for stage in ARCH_STAGES[arch]:
         seq = 1 if stage in ("N0", "manager") else 3
         batch = batch_of(data, 12, seq, seed=len(stage))
-        spec = StageSpec.preset(stage, arch, gate_mix=0.5 if stage == "N0" else 1.0)
+        spec = StageSpec.preset(stage, arch, 0.5 if stage == "N0" else 1.0, model.cfg.rework_evidence)
         params = model.manager_parameters() if stage == "manager" else model.nominal_parameters()
         opt = torch.optim.AdamW(params, lr=3e-3 if seq == 1 else 1e-3)
         before = _terms(model, batch, spec)

@@ -140,7 +140,8 @@ def assert_every_term_decreases(logs: list[dict], arch: str) -> None:
     for stage in stages:
         for term in set(evals[stage, False]) - NOT_LOSSES - {"total"}:
             spans.setdefault(term, []).append(stage)
-    assert set(spans) == set().union(*(StageSpec.preset(s, arch).weights for s in stages))
+    evidence = TINY_POLICY["rework_evidence"]
+    assert set(spans) == set().union(*(StageSpec.preset(s, arch, 1.0, evidence).weights for s in stages))
     for term, where in spans.items():
         first, last = evals[where[0], False][term], evals[where[-1], True][term]
         if term == "safe" and first == 0.0:

@@ -73,7 +73,7 @@ def _train_throughput(arch: str, seed: int, image_size: int) -> dict[str, float]
         seq = 1 if stage in ("N0", "manager") else TRAIN_SEQ
         params = model.manager_parameters() if stage == "manager" else model.nominal_parameters()
         opt = torch.optim.AdamW(params, lr=1e-4)
-        spec = StageSpec.preset(stage, arch, gate_mix=1.0)
+        spec = StageSpec.preset(stage, arch, 1.0, cfg.rework_evidence)
         batch = draw_batch(data, TRAIN_BATCH // seq, seq, rng)
         elapsed = 0.0
         for step in range(TRAIN_STEPS + 1):

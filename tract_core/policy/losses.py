@@ -43,6 +43,14 @@ ARCH_TERMS: dict[str, frozenset[str]] = {
     )
     | MANAGER_TERMS,
 }
+
+
+def model_terms(arch: str, rework_evidence: str = "trunk") -> frozenset[str]:
+    """The loss terms of one model: its arch's, less ``ink`` where A_rw reads the trunk (no ink reader)."""
+    terms = ARCH_TERMS[arch]
+    return terms if rework_evidence == "ink" else terms - {"ink"}
+
+
 ARCH_STAGES: dict[str, tuple[str, ...]] = {
     "act": ("N0",),
     "act_phase": ("N0", "manager"),
@@ -91,12 +99,13 @@ class StageSpec:
             raise ValueError("Manager terms belong to the 'manager' stage alone (separate optimizers)")
 
     @classmethod
-    def preset(cls, name: str, arch: str, gate_mix: float = 1.0) -> StageSpec:
-        """The documented weights of stage ``name`` for ``arch``, restricted to the terms it has."""
+    def preset(cls, name: str, arch: str, gate_mix: float = 1.0, rework_evidence: str = "trunk") -> StageSpec:
+        """The documented weights of stage ``name``, restricted to the terms the model has (`model_terms`)."""
         if name not in ARCH_STAGES[arch]:
             raise ValueError(f"arch {arch!r} has no stage {name!r}; its stages are {ARCH_STAGES[arch]}")
         weights = _ACT_N0 if name == "N0" and arch in ("act", "act_phase") else _PRESETS[name]
-        return cls(name, gate_mix, {k: w for k, w in weights.items() if k in ARCH_TERMS[arch]})
+        terms = model_terms(arch, rework_evidence)
+        return cls(name, gate_mix, {k: w for k, w in weights.items() if k in terms})
 
 
 def masked_mean(x: Tensor, valid: Tensor) -> Tensor:

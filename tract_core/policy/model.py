@@ -92,14 +92,13 @@ class TractModel(nn.Module):
     # -- training -------------------------------------------------------------------------------
     def compute_losses(self, batch: dict[str, Tensor], stage: StageSpec) -> dict[str, Tensor]:
         """Every requested term by name, plus "total" = Σ_k w_k term_k (batch keys: docs/policy.md)."""
-        missing = set(stage.weights) - L.ARCH_TERMS[self.cfg.arch]
+        cfg = self.cfg
+        missing = set(stage.weights) - L.model_terms(cfg.arch, cfg.rework_evidence)
         if missing:
-            raise ValueError(f"arch {self.cfg.arch!r} has no loss terms {sorted(missing)}")
+            named = f"arch {cfg.arch!r} (rework evidence {cfg.rework_evidence!r})"
+            raise ValueError(f"{named} has no loss terms {sorted(missing)}")
         terms = self._manager_terms(batch) if stage.name == "manager" else self._nominal_terms(batch, stage)
-        weights = dict(stage.weights)
-        if self.cfg.rework_evidence == "trunk":
-            weights.pop("ink", None)  # the trunk design has no ink reader to supervise
-        terms["total"] = sum(w * terms[k] for k, w in weights.items())
+        terms["total"] = sum(w * terms[k] for k, w in stage.weights.items())
         return terms
 
     def _inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:

@@ -126,7 +126,8 @@ def evaluate_stage(
     was_training = model.training
     model.eval()
     torch.manual_seed(_seed(cfg.seed, index, 0, 0, 1))
-    terms = model.compute_losses(batch, StageSpec.preset(sched.name, cfg.arch, gate_mix=1.0))
+    spec = StageSpec.preset(sched.name, cfg.arch, 1.0, model.cfg.rework_evidence)
+    terms = model.compute_losses(batch, spec)
     model.train(was_training)
     return {k: float(v) for k, v in terms.items()}
 
@@ -176,11 +177,12 @@ def train_stage(
         disable=not (ctx.progress and ctx.dist.main),
     )
     t0, done_here = time.perf_counter(), 0
+    evidence = model.cfg.rework_evidence
     for step in bar:
         lr = cfg.lr(sched.name, step)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        spec = StageSpec.preset(sched.name, cfg.arch, gate_mix=cfg.gate_mix(sched.name, step))
+        spec = StageSpec.preset(sched.name, cfg.arch, cfg.gate_mix(sched.name, step), evidence)
         idx, lags = batches.draw(step, cfg.window.lag_max)
         batch = _to_device(data.batch(anchors[idx], sched.seq_len, lags), ctx.dist.device)
         torch.manual_seed(_seed(cfg.seed, index, step, ctx.dist.rank, 0))

@@ -56,7 +56,7 @@ def stage_throughput(
     model = build_model(cfg).to(device).train()
     optimizer = torch.optim.AdamW(stage_parameters(model, stage), lr=1e-4)
     anchors = data.anchors(seq_len)
-    spec = StageSpec.preset(stage, cfg.arch, gate_mix=1.0)
+    spec = StageSpec.preset(stage, cfg.arch, 1.0, cfg.rework_evidence)
     times = []
     for i in range(steps + 1):
         rows = anchors[rng.integers(0, len(anchors), batch_size)]
