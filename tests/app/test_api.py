@@ -14,6 +14,7 @@ import httpx
 import psutil
 import pytest
 from fastapi.testclient import TestClient
+from polling import wait_for
 from standin_loop import stand_in_factory
 from test_review_data import serve
 
@@ -311,10 +312,8 @@ def test_a_run_that_ended_carries_its_verdict(tmp_path):
         with TestClient(app) as client:
             assert client.get("/api/session").json()["verdict"] is None
             client.post("/api/session/start", json={"seed": 1})
-            deadline = time.monotonic() + 300.0  # a bound for a loaded machine
-            while (st := client.get("/api/session").json())["state"] == "running":
-                assert time.monotonic() < deadline
-                time.sleep(0.1)
+            wait_for(lambda: client.get("/api/session").json()["state"] != "running", timeout=300.0)
+            st = client.get("/api/session").json()
             v = st["verdict"]
             assert st["state"] == "ended" and v["success"] is False and v["end_reason"] == "time_limit"
             assert v["phases"] == ["P0"] and v["tool_seated"] is True and v["wipe_completion"] == 0.0

@@ -7,6 +7,7 @@ import time
 from dataclasses import replace
 
 import pytest
+from polling import wait_for
 from standin_loop import stand_in_factory
 
 from app.session import (
@@ -20,14 +21,6 @@ from app.session import (
     pace_deadline,
 )
 from tract_core.rerun_log import read_series
-
-
-def wait_for(predicate, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        time.sleep(0.02)
 
 
 def test_step_pause_resume_reset(session):

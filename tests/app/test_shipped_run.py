@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import time
 
 import pytest
+from polling import wait_for
 
 from app import cli
 from app.loops import Catalog, control_loop_factory
@@ -22,10 +22,8 @@ def test_the_default_serve_run_ends_with_a_success_verdict(tmp_path):
     try:
         s.set_speed(Speed.MAX)
         s.start(run)
-        deadline = time.monotonic() + 600.0  # a 60 s trial at MAX speed, with room for a loaded machine
-        while s.status.state is not State.ENDED:
-            assert time.monotonic() < deadline, f"the run did not end: {s.status}"
-            time.sleep(0.2)
+        # a 60 s trial at MAX speed, with room for a loaded machine
+        wait_for(lambda: s.status.state is State.ENDED, timeout=600.0, what="the end of the run")
         v = s.status.verdict
         assert v is not None, s.status
         assert v.success, v.summary()

@@ -14,12 +14,12 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import httpx
 import psutil
 import pytest
+from polling import wait_for
 from rerun.chunk import RrdReader
 from standin_loop import make_stack
 
@@ -28,13 +28,6 @@ from app.session import RunConfig
 from tract_core.rerun_log import read_series
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def wait_for(predicate, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.1)
 
 
 def answers(c: httpx.Client) -> bool:

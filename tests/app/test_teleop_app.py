@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from mink.lie import SO3
+from polling import wait_for
 from standin_loop import stand_in_factory
 
 from app.rerun_viewer import free_port
@@ -439,13 +440,6 @@ def test_teleop_api(rig, tmp_path):
         teleop.owner = 7  # a viser tab drives teleop
         r = c.post("/api/teleop/record")
         assert r.status_code == 409 and "driven by viser client 7" in r.json()["detail"]
-
-
-def wait_for(predicate, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.05)
 
 
 SERVER = """

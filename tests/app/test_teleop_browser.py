@@ -7,8 +7,9 @@ import time
 
 import pytest
 from chromium import CHROMIUM, FLAGS, chromium_context, needs_chromium
+from polling import wait_for
 from standin_loop import make_stack
-from test_teleop_app import rig, wait_for  # noqa: F401  (rig: the stack with teleop mounted)
+from test_teleop_app import rig  # noqa: F401  (rig: the stack with teleop mounted)
 
 from app.session import State
 from app.teleop import TeleopAppConfig

@@ -33,7 +33,8 @@ import pytest
 from chromium import chromium_context, needs_chromium
 from mink.lie import SO3
 from PIL import Image
-from test_teleop_app import rig, wait_for  # noqa: F401  (rig: the stack with teleop mounted)
+from polling import wait_for
+from test_teleop_app import rig  # noqa: F401  (rig: the stack with teleop mounted)
 
 from app.session import State
 from tract_core.data.lerobot import LeRobotDataset

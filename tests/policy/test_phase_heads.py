@@ -103,22 +103,22 @@ def test_trunk_rework_evidence_reads_h_loc_and_h_ep() -> None:
     torch.testing.assert_close(ev.rework, rework)
 
 
-def test_ink_rework_term_counts_only_the_ticks_with_a_clear_view(toy_data) -> None:
-    """With "ink" evidence the rework BCE averages over ``view_clear`` ticks (hand off the board):
-    a label under the arm is not evidence. The "trunk" term averages over every tick."""
+def test_only_a_trunk_model_trains_its_rework_head_in_the_manager_stage(toy_data) -> None:
+    """ "trunk": the Manager stage's rework BCE reads the label. "ink": the stage trains the reader
+    (``ink`` term) and has no rework term: A_rw is fitted after it (train.rework)."""
     data, cfg = toy_data
     batch = batch_of(data, 6, 4, seed=3)
-    batch["view_clear"] = torch.arange(24).reshape(6, 4) % 2 == 0
-    spec = StageSpec.preset("manager", "tract")
-    for evidence, hidden_counts in (("ink", False), ("trunk", True)):
+    flipped = {**batch, "rework": 1.0 - batch["rework"]}
+    for evidence in ("ink", "trunk"):
         torch.manual_seed(0)
         model = build_model(PolicyConfig.from_dict({**cfg.to_dict(), "rework_evidence": evidence})).eval()
-        flipped = dict(batch)
-        flipped["rework"] = torch.where(batch["view_clear"], batch["rework"], 1.0 - batch["rework"])
-        base, other = (model.compute_losses(b, spec)["rework"] for b in (batch, flipped))
-        assert (not torch.allclose(base, other)) == hidden_counts
-        clear_flip = dict(batch)
-        clear_flip["rework"] = torch.where(batch["view_clear"], 1.0 - batch["rework"], batch["rework"])
-        assert not torch.allclose(base, model.compute_losses(clear_flip, spec)["rework"])
+        spec = StageSpec.preset("manager", "tract", rework_evidence=evidence)
+        terms = model.compute_losses(batch, spec)
+        assert ("rework" in terms) == (evidence == "trunk") and ("ink" in terms) == (evidence == "ink")
+        moved = not torch.allclose(terms["total"], model.compute_losses(flipped, spec)["total"])
+        assert moved == (evidence == "trunk")
+    with pytest.raises(ValueError, match=r"rework evidence 'ink'\) has no loss terms \['rework'\]"):
+        ink = build_model(PolicyConfig.from_dict({**cfg.to_dict(), "rework_evidence": "ink"}))
+        ink.compute_losses(batch, StageSpec.preset("manager", "tract"))
     with pytest.raises(ValueError, match=r"rework evidence 'trunk'\) has no loss terms \['ink'\]"):
         model.compute_losses(batch, StageSpec.preset("manager", "tract", rework_evidence="ink"))

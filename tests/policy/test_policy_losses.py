@@ -45,12 +45,14 @@ def test_history_refinement_adds_its_terms_to_the_n0_objective() -> None:
         assert {k for k in ("sb", "sb_soft") if k in w} == boundary
 
 
-def test_the_manager_preset_supervises_the_ink_reader_only_where_there_is_one() -> None:
+def test_the_manager_preset_supervises_the_ink_reader_or_the_rework_head() -> None:
+    """A trunk model trains A_rw in the Manager stage; an ink model trains its reader there instead
+    and fits A_rw after the stage (train.rework)."""
     for arch in ("act_phase", "flat", "tract"):
         assert StageSpec.preset("manager", arch).weights == {"phase": 1.0, "advance": 1.0, "rework": 1.0}
         ink = StageSpec.preset("manager", arch, rework_evidence="ink").weights
-        assert ink == {"phase": 1.0, "advance": 1.0, "rework": 1.0, "ink": 1.0}
-    assert L.model_terms("tract", "ink") - L.model_terms("tract") == {"ink"}
+        assert ink == {"phase": 1.0, "advance": 1.0, "ink": 1.0}
+    assert L.model_terms("tract", "ink") ^ L.model_terms("tract") == {"ink", "rework"}
     assert L.model_terms("act", "ink") == L.model_terms("act") == {"action", "kl"}
 
 

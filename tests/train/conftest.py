@@ -42,6 +42,7 @@ TINY_TRAIN = {
     "ckpt_every": 6,
     "shift_pixels": 1,  # of 16 px, as the default 4 is of 64
     "window": {"horizon": 8, "history": 3, "lag_max": 3},
+    "rework_fit": {"steps": 50},
     "calibration": {
         "advance_threshold": [0.3, 0.5, 0.7],
         "advance_debounce": [1, 2, 3],

@@ -6,7 +6,7 @@ from tract_core.sim.inspection import visible_ink_cm2
 from tract_core.sim.scene import SceneConfig
 from tract_core.train.stats import NormStats, compute_stats
 from tract_core.train.timegrid import to_deployment_grid
-from tract_core.train.windows import WindowConfig, WindowDataset, hand_off_board
+from tract_core.train.windows import WindowConfig, WindowDataset, holds_end_pose
 from tract_core.world import CAMERAS
 
 H, K = 30, 10
@@ -188,13 +188,25 @@ def test_the_ink_target_is_the_visible_ink_of_each_overhead_frame():
     assert np.isnan(_sample(no_view, 3)["ink"]).all()
 
 
-def test_view_clear_is_the_hand_outside_the_board_square():
-    """view_clear: the end effector's (x, y) lies outside the board seen from above."""
-    sc = SceneConfig()
-    (cx, cy), h = sc.board_center, sc.board_half
-    state = np.zeros((4, 13), np.float32)
-    state[:, :2] = [[cx, cy], [cx + h - 0.01, cy], [cx - h - 0.05, cy], [cx, cy + h + 0.01]]
-    assert hand_off_board(state).tolist() == [False, False, True, True]
-    ep = to_deployment_grid(synthetic_episode(wiping_phases()), 30.0)
-    ds = WindowDataset([ep], _unit_stats(), WindowConfig(horizon=H, history=K))
-    np.testing.assert_array_equal(_sample(ds, 3, seq_len=5)["view_clear"], hand_off_board(ep.state[3:8]))
+def test_holds_end_pose_is_the_hand_within_tol_of_its_segments_last_position():
+    phase = np.array([0, 0, 0, 4, 4, 4, 4])
+    pos = np.zeros((7, 3))
+    pos[:, 0] = [0.0, 0.02, 0.1, 0.3, 0.295, 0.2, 0.3]
+    np.testing.assert_array_equal(holds_end_pose(phase, pos, 0.01), [0, 0, 1, 1, 1, 0, 1])
+
+
+def test_pose_labels_mark_only_the_inspection_pose_of_a_re_wiped_segment():
+    """rework_label "pose": of the P4 segment a re-wipe follows, only the ticks at its end pose are
+    positives; "segment" marks every tick of it."""
+    phases = wiping_phases(rework=True)
+    segment, pose = _dataset(phases), _dataset(phases, rework_label="pose")
+    a = pose.episodes[0]
+    ph, ticks = a.phase, np.arange(len(a.phase))
+    prev = pose.lagged_prev(0, ticks, 0)
+    seg = segment.rework_target(0, ticks, prev)
+    at = pose.rework_target(0, ticks, prev)
+    np.testing.assert_array_equal(at, seg & a.at_end_pose)
+    t_rw = int(np.flatnonzero((ph[:-1] == 4) & (ph[1:] == 2))[0]) + 1
+    assert seg[t_rw - 9 : t_rw].all() and at[t_rw - 1] and at.sum() < seg.sum()  # P4 from its 2nd tick
+    with pytest.raises(ValueError, match="rework_label"):
+        WindowConfig(rework_label="dirt")

@@ -16,7 +16,8 @@ first, (1/|V_t|) Σ_{j∈V_t}, as Eq. 9 writes it, then over samples. Term defin
     chunk7d  L1 on the full 7-D chunk (gripper as its normalised probability)
     overlap  L1 between chunks of consecutive ticks on the instants they share, same lineage only
     te       L1 between the ordinary-TE fusion of the sequence's chunks and the expert action
-    phase / advance / rework   the Manager's CE and BCE terms (Eqs. 3-4)
+    phase / advance / rework   the Manager's CE and BCE terms (Eqs. 3-4); "ink" rework-evidence
+             models fit A_rw after the stage instead (tract_core.train.rework), so they have no rework term
     ink      MSE of the ink reader's ι_t against log(1 + visible ink [cm²]) of the frame's overhead
              view (tract_core.sim.inspection.read_ink), on every frame: the dense target behind e_rw
              (policy.phase_heads; absent from "trunk" rework-evidence models)
@@ -46,9 +47,10 @@ ARCH_TERMS: dict[str, frozenset[str]] = {
 
 
 def model_terms(arch: str, rework_evidence: str = "trunk") -> frozenset[str]:
-    """The loss terms of one model: its arch's, less ``ink`` where A_rw reads the trunk (no ink reader)."""
+    """The loss terms of one model: its arch's, less ``ink`` where A_rw reads the trunk (no ink reader),
+    less ``rework`` where it reads the ink (A_rw is fitted after the Manager stage, train.rework)."""
     terms = ARCH_TERMS[arch]
-    return terms if rework_evidence == "ink" else terms - {"ink"}
+    return terms - {"rework"} if rework_evidence == "ink" else terms - {"ink"}
 
 
 ARCH_STAGES: dict[str, tuple[str, ...]] = {

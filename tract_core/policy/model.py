@@ -186,15 +186,10 @@ class TractModel(nn.Module):
                 out.advance, batch["advance"].flatten(0, 1).float()
             ),
         }
-        rework = F.binary_cross_entropy_with_logits(
-            out.rework, batch["rework"].flatten(0, 1).float(), reduction="none"
-        )
         if out.ink is None:
-            terms["rework"] = rework.mean()
-        else:
-            # a reading is evidence only where the arm does not hide the board (policy.phase_heads)
-            clear = batch["view_clear"].flatten(0, 1).float()
-            terms["rework"] = (rework * clear).sum() / clear.sum().clamp(min=1.0)
+            target = batch["rework"].flatten(0, 1).float()
+            terms["rework"] = F.binary_cross_entropy_with_logits(out.rework, target)
+        else:  # A_rw over the read ink is fitted after this stage (tract_core.train.rework)
             terms["ink"] = F.mse_loss(out.ink, batch["ink"].flatten(0, 1))
         return terms
 

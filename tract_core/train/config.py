@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 from tract_core.policy.losses import ARCH_STAGES, STAGES
 from tract_core.train.calibrate import CalibrationGrid
+from tract_core.train.rework import ReworkFitConfig
 from tract_core.train.windows import WindowConfig
 
 
@@ -44,6 +45,7 @@ class TrainConfig:
     ckpt_every: int = 250
     window: WindowConfig = field(default_factory=WindowConfig)
     calibration: CalibrationGrid = field(default_factory=CalibrationGrid)
+    rework_fit: ReworkFitConfig = field(default_factory=ReworkFitConfig)  # "ink" evidence only
     replay_chunk: int = 256  # ticks per batched forward pass of the calibration replay
 
     def __post_init__(self) -> None:
@@ -98,6 +100,8 @@ class TrainConfig:
             w = dict(d["window"])
             w["cameras"] = tuple(w.get("cameras", WindowConfig.cameras))
             d["window"] = WindowConfig(**w)
+        if "rework_fit" in d:
+            d["rework_fit"] = ReworkFitConfig(**d["rework_fit"])
         if "calibration" in d:
             d["calibration"] = CalibrationGrid(
                 **{k: tuple(v) if isinstance(v, list) else v for k, v in d["calibration"].items()}

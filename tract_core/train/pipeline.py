@@ -35,6 +35,7 @@ from tract_core.train.augment import random_shift
 from tract_core.train.calibrate import EpisodeEvidence, calibrate
 from tract_core.train.config import TrainConfig
 from tract_core.train.distributed import DistContext, barrier, check_replicas, mean_over_ranks
+from tract_core.train.rework import fit_rework_head
 from tract_core.train.sampler import BatchSchedule
 from tract_core.train.state import load_stage_state, load_stage_weights, read_stage_meta, save_stage_state
 from tract_core.train.windows import WindowDataset
@@ -344,6 +345,8 @@ def run_pipeline(
     extra: dict = {"training": {"stages": summaries, "config": cfg.to_dict()}}
     if not ctx.dist.main:
         return extra
+    if model.phase_heads is not None and model.phase_heads.ink is not None:
+        extra["rework_fit"] = fit_rework_head(model, data, cfg.rework_fit, seed=cfg.seed)
     if model.phase_heads is not None:
         report = calibrate_manager(model, calib or data, cfg, ctx)
         extra["manager"] = report["config"]

@@ -17,12 +17,17 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   true phase is already n(c_{t-1})"; a lag of a few ticks only (the first design) gave ~1 positive
   per 150 frames and a head that never fired.
 - the rework target (e_rw, an input of Eq. 5): 1 where the label already is in R(prev_t), and also
-  on every tick of a segment of prev_t's own phase that ends in a rework edge, i.e. the P4
+  on the ticks of a segment of prev_t's own phase that ends in a rework edge, i.e. the P4
   inspection that sends the tool back to P2. The expert decides that re-wipe on the dirt it sees
   at the inspection, so the evidence is in the present observation. With the first design (1 only
   once the label had switched) the head learnt the return motion instead of the dirt: in closed
   loop, where the policy's P4 chunk heads for the holder, e_rw stayed below 0.02 with 12-36 % of
-  the dirt left, and the Manager advanced P4 -> P5. The lagged ticks whose label already is the
+  the dirt left, and the Manager advanced P4 -> P5. ``rework_label`` says which ticks of such a
+  segment are positives: ``"segment"`` every tick (the shipped trunk checkpoints), ``"pose"`` only
+  the ticks where the hand holds the pose the segment ends at (within ``pose_tol``): the
+  inspection pose, where the expert reads the board. On the lift-off before it the arm hides the
+  board, so a label there says nothing the view shows (docs/training.md, "Rework evidence at the
+  inspection pose"). The lagged ticks whose label already is the
   rework target (the transport back to the board, with c_{t-1} = P4) are positives only when
   ``rework_on_lag`` is set. By default they are not: with them, the head read the motion back to
   the board instead of the dirt, so in closed loop a P4 chunk that drifted boardwards raised e_rw
@@ -30,9 +35,7 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
 
 - the ink target: log(1 + visible ink [cm²]) of the tick's overhead frame, measured by
   tract_core.sim.inspection (the measurement the expert's re-wipe decision uses), on every tick:
-  the dense supervision of the rework evidence's ink reader (policy.phase_heads); and
-  ``view_clear``, whether the hand is off the board so the overhead view shows all of it (the
-  "ink" design trains A_rw on those ticks only).
+  the dense supervision of the rework evidence's ink reader (policy.phase_heads).
 
 The episode-level context is the causal low-dim prefix (s_τ, a_{τ-1}), τ = 0..t0+L-1, with a zero
 command at τ = 0, which the model's h_ep GRU unrolls — the same sequence it sees at run time.
@@ -56,6 +59,8 @@ from tract_core.task_graph import WIPING_GRAPH, TaskGraph
 from tract_core.train.stats import NormStats
 from tract_core.world import CAMERAS
 
+REWORK_LABELS = ("segment", "pose")
+
 
 @dataclass(frozen=True)
 class WindowConfig:
@@ -63,7 +68,15 @@ class WindowConfig:
     history: int = 10  # K
     lag_max: int = 1  # d ~ U{0..lag_max}; d > 0 conditions on the previous segment's phase
     rework_on_lag: bool = False  # also 1 on lagged ticks whose label already is the rework target
+    rework_label: str = "segment"  # "segment": every tick of a re-wiped segment; "pose": its end pose only
+    pose_tol: float = 0.01  # [m] the hand holds its segment's end pose within this distance
     cameras: tuple[str, ...] = CAMERAS
+
+    def __post_init__(self) -> None:
+        if self.rework_label not in REWORK_LABELS:
+            raise ValueError(f"rework_label must be one of {REWORK_LABELS}, got {self.rework_label!r}")
+        if self.pose_tol <= 0:
+            raise ValueError("pose_tol must be positive")
 
 
 @dataclass
@@ -76,8 +89,8 @@ class _EpisodeArrays:
     phase: np.ndarray  # [T]
     seg_prev: np.ndarray  # [T] phase of the segment before t's (t's own in the first segment)
     ends_in_rework: np.ndarray  # [T] t's segment is followed by a rework edge (say P4 -> P2)
+    at_end_pose: np.ndarray  # [T] the hand is within pose_tol of where t's segment ends
     ink: np.ndarray  # [T] log(1 + visible ink [cm²]) of the overhead frame, NaN without that view
-    view_clear: np.ndarray  # [T] the hand is off the board, so the overhead view shows all of it
     lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
     fut_idx: np.ndarray  # [T, H] clipped indices of t+j
     pad: np.ndarray  # [T, H] t+j past the end
@@ -115,10 +128,11 @@ def ink_target(ep: Episode, cameras: tuple[str, ...]) -> np.ndarray:
     return np.log1p(visible_ink_cm2(ep.images["overhead"], SceneConfig())).astype(np.float32)
 
 
-def hand_off_board(state: np.ndarray) -> np.ndarray:
-    """Whether the end effector (state dims 0-1) lies outside the board square seen from above."""
-    sc = SceneConfig()
-    return np.any(np.abs(state[:, :2] - np.asarray(sc.board_center)) > sc.board_half, axis=-1)
+def holds_end_pose(phase: np.ndarray, position: np.ndarray, tol: float) -> np.ndarray:
+    """For each tick, whether the hand (``position`` [T, 3], m) is within ``tol`` of its segment's end."""
+    starts, seg = _segments(phase)
+    last = np.r_[starts[1:], len(phase)] - 1
+    return np.linalg.norm(position - position[last[seg]], axis=-1) < tol
 
 
 def exec_history_indices(T: int, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -185,8 +199,8 @@ class WindowDataset:
             phase=phase,
             seg_prev=segment_predecessor(phase),
             ends_in_rework=segment_ends_in_rework(phase, self._rework),
+            at_end_pose=holds_end_pose(phase, ep.state[:, :3], self.cfg.pose_tol),
             ink=ink_target(ep, self.cfg.cameras),
-            view_clear=hand_off_board(ep.state),
             lowdim=np.concatenate([state, prev_cmd], axis=1),
             fut_idx=fut_idx,
             pad=pad,
@@ -214,7 +228,7 @@ class WindowDataset:
         for (e, t0), d in zip(anchors, lags, strict=True):
             a = self.episodes[e]
             ticks = np.arange(t0, t0 + seq_len)
-            prev = a.seg_prev[ticks] if d > 0 else a.phase[np.maximum(ticks - 1, 0)]
+            prev = self.lagged_prev(e, ticks, d)
             parts["images"].append(a.images[ticks])
             parts["state"].append(a.state[ticks])
             parts["exec_hist"].append(a.action[a.hist_idx[ticks]])
@@ -226,13 +240,8 @@ class WindowDataset:
             parts["route_labels"].append(a.route[ticks])
             parts["k_star"].append(a.k_star[ticks])
             parts["advance"].append((a.phase[ticks] == self._succ[prev]).astype(np.float32))
-            label = a.phase[ticks]
-            rework = (prev == label) & a.ends_in_rework[ticks]
-            if self.cfg.rework_on_lag:
-                rework |= self._rework[prev, label]
-            parts["rework"].append(rework.astype(np.float32))
+            parts["rework"].append(self.rework_target(e, ticks, prev).astype(np.float32))
             parts["ink"].append(a.ink[ticks])
-            parts["view_clear"].append(a.view_clear[ticks])
             prefixes.append(a.lowdim[: t0 + seq_len])
         out = {k: torch.from_numpy(np.stack(v)) for k, v in parts.items()}
         lens = np.array([len(p) for p in prefixes])
@@ -242,6 +251,21 @@ class WindowDataset:
         out["ep_lowdim"] = torch.from_numpy(ep_lowdim)
         out["ep_len"] = torch.from_numpy(lens.astype(np.int64))
         return out
+
+    def rework_target(self, e: int, ticks: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """Episode ``e``'s rework target at ``ticks`` given accepted phases ``prev`` (module docstring)."""
+        a, label = self.episodes[e], self.episodes[e].phase[ticks]
+        rework = (prev == label) & a.ends_in_rework[ticks]
+        if self.cfg.rework_label == "pose":
+            rework &= a.at_end_pose[ticks]
+        if self.cfg.rework_on_lag:
+            rework |= self._rework[prev, label]
+        return rework
+
+    def lagged_prev(self, e: int, ticks: np.ndarray, lag: int) -> np.ndarray:
+        """c_{t-1} at ``ticks`` of episode ``e``: the previous label (lag 0), else the previous segment's."""
+        a = self.episodes[e]
+        return a.seg_prev[ticks] if lag > 0 else a.phase[np.maximum(ticks - 1, 0)]
 
     def episode_chunks(self, e: int, chunk: int) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
         """Episode ``e`` as consecutive unlagged one-sample batches of at most ``chunk`` ticks."""
@@ -265,5 +289,4 @@ _SEQ_KEYS = (
     "advance",
     "rework",
     "ink",
-    "view_clear",
 )
