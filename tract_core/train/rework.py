@@ -11,12 +11,12 @@ replaces the Manager stage's minibatch BCE for this head. Two choices, both meas
 
 - positives are rare (about 1 tick in 250 with ``rework_label = "pose"``: the inspection holds
   before the demonstrator's re-wipes), so the BCE weights each class to half the total
-  (``balance``); unweighted, e_rw stayed at 0.11-0.13 before the held-out re-wipes, below any
-  threshold the calibration could use;
+  (``balance``). Trained unweighted in the Manager stage, e_rw stayed at 0.11-0.13 before the
+  held-out re-wipes, below any threshold the calibration could use; fitted so, 0.86-1.00;
 - every tick is a row: the ticks where the arm hides the board are negatives, so e_rw stays low
   until the inspection pose shows the board.
 
-The fit starts from the head's weights as the Manager stage left them and is deterministic.
+The fit starts from the head's initial weights (the Manager stage does not train it) and is deterministic.
 """
 
 from __future__ import annotations
