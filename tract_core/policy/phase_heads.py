@@ -114,6 +114,11 @@ class PhaseHeads(nn.Module):
         _, h = self.gru(x[:, None], h)
         return h
 
+    def ink_rework(self, ink: Tensor, state: Tensor, emb: Tensor) -> Tensor:
+        """A_rw's logit from the read ink ι_t [N], s_t [N, 13] and Emb(c_{t-1}) [N, e] ("ink" evidence)."""
+        x = torch.cat([ink.detach()[:, None], state[:, :INK_POSITION], emb], dim=-1)
+        return self.rework_head(x)[..., 0]
+
     def forward(
         self, h_loc: Tensor, h_ep: Tensor, prev_phase: Tensor, images: Tensor, state: Tensor
     ) -> PhaseLogits:
@@ -124,8 +129,7 @@ class PhaseHeads(nn.Module):
         ink = None
         if self.ink is not None:
             ink = self.ink(images[:, self.ink_view])
-            where = state[:, :INK_POSITION]
-            rework = self.rework_head(torch.cat([ink.detach()[:, None], where, emb], dim=-1))[..., 0]
+            rework = self.ink_rework(ink, state, emb)
         else:
             rework = self.rework_head(xp)[..., 0]
         advance = self.auth_head(xp)[..., 0]

@@ -29,7 +29,6 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from tract_core.policy.model import TractModel
-from tract_core.policy.phase_heads import INK_POSITION
 from tract_core.train.windows import WindowDataset
 
 
@@ -49,7 +48,7 @@ class ReworkFitConfig:
 @dataclass(frozen=True)
 class ReworkTable:
     ink: Tensor  # [N] ι_t, read by the frozen B
-    where: Tensor  # [N, 3] p_t, normalised
+    state: Tensor  # [N, 13] s_t, normalised (A_rw reads p_t, its first dims)
     prev: Tensor  # [N] c_{t-1}
     target: Tensor  # [N] the windows' rework target
 
@@ -59,7 +58,7 @@ def rework_table(model: TractModel, data: WindowDataset, read_chunk: int = 256) 
     heads = model.phase_heads
     if heads is None or heads.ink is None:
         raise ValueError("the rework fit needs a model with an ink reader (rework_evidence 'ink')")
-    parts: dict[str, list[Tensor]] = {k: [] for k in ("ink", "where", "prev", "target")}
+    parts: dict[str, list[Tensor]] = {k: [] for k in ("ink", "state", "prev", "target")}
     with torch.no_grad():
         for e, a in enumerate(data.episodes):
             ticks = np.arange(len(a.phase))
@@ -68,7 +67,7 @@ def rework_table(model: TractModel, data: WindowDataset, read_chunk: int = 256) 
             for lag in (0, 1):
                 prev = data.lagged_prev(e, ticks, lag)
                 parts["ink"].append(ink)
-                parts["where"].append(torch.from_numpy(a.state[:, :INK_POSITION]))
+                parts["state"].append(torch.from_numpy(a.state))
                 parts["prev"].append(torch.from_numpy(prev))
                 target = data.rework_target(e, ticks, prev).astype(np.float32)
                 parts["target"].append(torch.from_numpy(target))
@@ -77,8 +76,7 @@ def rework_table(model: TractModel, data: WindowDataset, read_chunk: int = 256) 
 
 def rework_logits(model: TractModel, table: ReworkTable) -> Tensor:
     heads = model.phase_heads
-    x = torch.cat([table.ink[:, None], table.where, heads.prev_emb(table.prev).detach()], dim=-1)
-    return heads.rework_head(x)[..., 0]
+    return heads.ink_rework(table.ink, table.state, heads.prev_emb(table.prev))
 
 
 def class_weights(target: Tensor, balance: bool) -> Tensor:
@@ -106,9 +104,10 @@ def fit_rework_head(model: TractModel, data: WindowDataset, cfg: ReworkFitConfig
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     first = None
     try:
-        for _ in range(cfg.steps):
+        for step in range(cfg.steps):
             loss = weighted_bce(rework_logits(model, table), table.target, weights)
-            first = loss.item() if first is None else first
+            if step == 0:
+                first = loss.item()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
