@@ -59,9 +59,9 @@ class TimedPolicy:
         self.calls += 1
         return out
 
-    def generate(self, phase):
+    def generate(self, phase, reworked=False):
         t0 = time.perf_counter()
-        out = self.policy.generate(phase)
+        out = self.policy.generate(phase, reworked)
         self.seconds += time.perf_counter() - t0
         return out
 
