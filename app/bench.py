@@ -59,9 +59,9 @@ class TimedPolicy:
         self.calls += 1
         return out
 
-    def generate(self, phase, reworked=False):
+    def generate(self, phase):
         t0 = time.perf_counter()
-        out = self.policy.generate(phase, reworked)
+        out = self.policy.generate(phase)
         self.seconds += time.perf_counter() - t0
         return out
 

@@ -191,9 +191,6 @@ def test_full_task_sequence_bumps_q_per_transition():
     assert [d.phase for d in out] == [P1, P2, P3, P4, P2, P3, P4, P5]
     assert [d.transition_seq for d in out] == list(range(1, 9))
     assert [d.rework for d in out] == [False] * 4 + [True] + [False] * 3
-    assert m.reworks == 1  # the generators' rework context r_t = reworks > 0
-    m.reset()
-    assert m.reworks == 0
 
 
 def test_raw_mode_follows_the_raw_proposal():

@@ -5,7 +5,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tract_core.manager import PhaseManagerConfig
 from tract_core.policy.base import Chunk, PhaseEvidence
 from tract_core.runtime import VARIANTS, ControlLoop, get_variant
 from tract_core.sim.env import EnvConfig, WipeEnv
@@ -39,7 +38,7 @@ class StandInPolicy:
         advance = prev_phase is not None and scheduled > prev_phase
         return PhaseEvidence(logits, scheduled, 1.0 if advance else 0.0, 0.0)
 
-    def generate(self, phase, reworked=False):
+    def generate(self, phase):
         p0 = self.state[0:3]
         step = self.target - p0
         step *= min(1.0, 0.01 / (np.linalg.norm(step) + 1e-12))
@@ -126,36 +125,3 @@ def test_invalidate_bumps_epoch_and_clears_ensemble(env):
     loop.invalidate()
     rec = loop.tick()
     assert rec.epoch == 1 and np.allclose(rec.policy_action, policy.chunks[-1][0])
-
-
-class ReworkingPolicy(StandInPolicy):
-    """The schedule up to P4, one tick of rework evidence there, then the schedule again."""
-
-    def reset(self) -> None:
-        super().reset()
-        self.asked = False
-        self.generated: list[tuple[int, bool]] = []
-
-    def observe(self, obs, exec_history, prev_phase):
-        ev = super().observe(obs, exec_history, prev_phase)
-        if prev_phase == 4 and not self.asked:
-            self.asked = True
-            return PhaseEvidence(ev.raw_logits, 2, 0.0, 1.0)
-        return ev
-
-    def generate(self, phase, reworked=False):
-        self.generated.append((phase, reworked))
-        return super().generate(phase, reworked)
-
-
-def test_the_generator_reads_the_managers_rework_context(env):
-    policy = ReworkingPolicy(True, True)
-    cfg = PhaseManagerConfig(advance_debounce=1, rework_debounce=1)
-    loop = ControlLoop(env, policy, "TF", manager_config=cfg)
-    loop.reset(seed=3)
-    records = [loop.tick() for _ in range(TICKS)]
-    t_rw = next(r.tick for r in records if r.rework)
-    assert [p for p, _ in policy.generated] == [r.accepted_phase for r in records]
-    # r_t turns on with the accepted P4 -> P2, on that tick's fresh chunk, and stays on
-    assert [rw for _, rw in policy.generated] == [r.tick >= t_rw for r in records]
-    assert records[t_rw].accepted_phase == 2 and records[-1].accepted_phase > 2

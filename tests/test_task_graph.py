@@ -23,14 +23,6 @@ def test_legal_sequences():
     assert not g.is_legal_sequence([0, 1, 2, 3, 2])  # P3 -> P2 is not registered
 
 
-def test_rework_context_turns_on_at_the_rework_edge_and_stays_on():
-    g = WIPING_GRAPH
-    labels = [0, 1, 2, 3, 3, 4, 2, 2, 3, 4, 2, 3, 4, 5]
-    assert g.rework_context(labels).tolist() == [0] * 6 + [1] * 8
-    assert g.rework_context([0, 1, 2, 3, 4, 5]).tolist() == [0] * 6
-    assert g.rework_context([]).tolist() == []
-
-
 def test_branching_graph_can_be_declared_but_routing_refuses_it():
     g = TaskGraph(names=("a", "b", "c"), successors=((1, 2), (), ()), rework=((), (), ()))
     assert g.legal(0) == {0, 1, 2}

@@ -97,7 +97,6 @@ class PhaseManager:
     def reset(self, initial: int | None = None) -> None:
         self.phase = self.graph.initial if initial is None else initial
         self.transition_seq = 0
-        self.reworks = 0  # accepted rework transitions this episode (the generators' r_t = reworks > 0)
         self._advance_count = 0
         self._rework_count = 0
 
@@ -156,15 +155,13 @@ class PhaseManager:
         previous = self.phase
         self.phase = phase
         self.transition_seq += 1
-        rework = self.graph.is_rework(previous, phase)
-        self.reworks += rework
         self._advance_count = self._rework_count = 0
         return ManagerDecision(
             phase=phase,
             previous=previous,
             transition_seq=self.transition_seq,
             transition=True,
-            rework=rework,
+            rework=self.graph.is_rework(previous, phase),
             legal=self.graph.is_legal(previous, phase),
             advance_count=0,
             rework_count=0,

@@ -174,8 +174,7 @@ class ControlLoop:
         rec.transition_seq, rec.epoch = q, self.epoch
 
         # Policy (Eqs. 6-8) and the temporal ensemble, under the current lineage.
-        reworked = self.manager is not None and self.manager.reworks > 0
-        chunk = self.policy.generate(phase, reworked)
+        chunk = self.policy.generate(phase)
         rec.new_chunk = True
         if chunk.gamma is not None:
             rec.gamma = np.asarray(chunk.gamma)

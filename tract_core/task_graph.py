@@ -8,12 +8,9 @@ contract that routing (Eqs. 2, 6-8) currently relies on and fails loudly on a br
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from itertools import pairwise
-
-import numpy as np
 
 
 class Phase(IntEnum):
@@ -94,14 +91,6 @@ class TaskGraph:
 
     def is_rework(self, prev: int, nxt: int) -> bool:
         return nxt in self.rework[prev]
-
-    def rework_context(self, phases: Sequence[int]) -> np.ndarray:
-        """r_t of a framewise sequence: 1 from the first tick that takes a rework edge on (int64 [T]).
-
-        What a generator with ``PolicyConfig.rework_context`` reads beside c_t; at run time it is
-        the Manager's (a rework accepted this episode), on labels it lags that as c_t does."""
-        crossed = [False] + [self.is_rework(a, b) for a, b in pairwise(phases)]
-        return np.maximum.accumulate(np.array(crossed[: len(phases)], dtype=np.int64))
 
     def is_legal_sequence(self, phases: list[int] | tuple[int, ...]) -> bool:
         """Whether a framewise phase sequence starts at ``initial`` and only takes legal edges."""

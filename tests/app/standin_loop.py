@@ -42,7 +42,7 @@ class CirclePolicy:
         advance = prev_phase is not None and scheduled > prev_phase
         return PhaseEvidence(logits, scheduled, 0.95 if advance else 0.05, 0.0)
 
-    def generate(self, phase: int | None, reworked: bool = False) -> Chunk:
+    def generate(self, phase: int | None) -> Chunk:
         t = self.n - 1 + np.arange(H)
         angle = 2 * np.pi * t / 120.0
         actions = np.zeros((H, 7))

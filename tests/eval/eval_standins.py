@@ -52,7 +52,7 @@ class ExpertPolicy:
             e_rw=float(int(phase) in WIPING_GRAPH.rework[prev]),
         )
 
-    def generate(self, phase: int | None, reworked: bool = False) -> Chunk:
+    def generate(self, phase: int | None) -> Chunk:
         return Chunk(actions=np.asarray(self.action, dtype=float)[None], gamma=None, pi=None)
 
 

@@ -8,7 +8,6 @@ from policy_helpers import batch_of, tiny_config
 
 from tract_core import routing
 from tract_core.policy.config import ARCHS, PolicyConfig
-from tract_core.policy.decoder import accepted_token
 from tract_core.policy.losses import StageSpec
 from tract_core.policy.model import TractModel, build_model
 
@@ -129,30 +128,3 @@ def test_a_routed_model_needs_an_accepted_phase() -> None:
     model = build_model(tiny_config("tract"))
     with pytest.raises(ValueError, match="accepted phase"):
         model.decode(_random_memory(model, 1, 0), None)
-
-
-@pytest.mark.parametrize("arch", ["act_phase", "flat", "tract"])
-def test_the_rework_context_enters_the_generator_only_when_configured(arch: str) -> None:
-    """Token = Emb(c_t) + Emb(r_t) with PolicyConfig.rework_context, Emb(c_t) alone without it."""
-    torch.manual_seed(0)
-    on = build_model(tiny_config(arch, rework_context=True)).eval()
-    gen = on.generator
-    phase = torch.tensor([2, 3, 4])
-    zeros, ones = torch.zeros(3, dtype=torch.long), torch.ones(3, dtype=torch.long)
-    with torch.no_grad():
-        token = accepted_token(gen.phase_emb, gen.rework_emb, phase, ones)
-        torch.testing.assert_close(token, gen.phase_emb(phase) + gen.rework_emb.weight[1])
-        memory = _random_memory(on, 3, 0)
-        first, rewipe = (on.decode(memory, phase, reworked=r).actions for r in (zeros, ones))
-        assert not torch.allclose(first, rewipe, atol=1e-4)
-        gen.rework_emb.weight.zero_()  # r_t enters through its embedding only
-        same = on.decode(memory, phase, reworked=ones).actions
-        torch.testing.assert_close(same, on.decode(memory, phase, reworked=zeros).actions)
-        off = build_model(tiny_config(arch)).eval()
-        assert off.generator.rework_emb is None
-        memory = _random_memory(off, 3, 0)
-        torch.testing.assert_close(
-            off.decode(memory, phase, reworked=ones).actions, off.decode(memory, phase).actions
-        )
-    with pytest.raises(ValueError, match="rework context"):
-        on.decode(memory, phase)

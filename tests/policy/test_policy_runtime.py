@@ -128,22 +128,3 @@ def test_from_checkpoint_gives_the_same_chunk(tmp_path, toy_data) -> None:
 def test_auto_device_picks_cuda_only_when_present() -> None:
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     assert resolve_device("cpu").type == "cpu"
-
-
-@pytest.mark.parametrize("arch", ["act_phase", "flat", "tract"])
-def test_the_traced_tick_passes_the_rework_context_as_eager_does(arch: str, toy_data) -> None:
-    data, cfg = toy_data
-    torch.manual_seed(0)
-    model = build_model(
-        PolicyConfig.from_dict({**cfg.to_dict(), "arch": arch, "rework_context": True})
-    ).eval()
-    ep = _raw_episode(cfg, int(data.lengths[EPISODE]))
-    policy = TractPolicy(model, model.cfg, device="cpu")
-    policy.observe(_obs(ep, cfg, 30), ep.action[:30], 3)
-    first, rewipe = policy.generate(3), policy.generate(3, reworked=True)
-    assert not np.allclose(first.actions, rewipe.actions, atol=1e-4)
-    with torch.no_grad():
-        memory = policy._memory
-        eager = model.decode(memory, torch.tensor([3]), reworked=torch.tensor([1])).actions[0]
-    want = model.norm.unaction(eager).numpy()
-    np.testing.assert_allclose(rewipe.actions[:, :6], want[:, :6], atol=1e-4)

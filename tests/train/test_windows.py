@@ -210,14 +210,3 @@ def test_pose_labels_mark_only_the_inspection_pose_of_a_re_wiped_segment():
     assert seg[t_rw - 9 : t_rw].all() and at[t_rw - 1] and at.sum() < seg.sum()  # P4 from its 2nd tick
     with pytest.raises(ValueError, match="rework_label"):
         WindowConfig(rework_label="dirt")
-
-
-def test_the_rework_context_is_on_from_the_first_p2_after_the_rework():
-    ds = _dataset(wiping_phases(rework=True))
-    ph = ds.episodes[0].phase
-    t_rw = int(np.flatnonzero((ph[:-1] == 4) & (ph[1:] == 2))[0]) + 1
-    b = _sample(ds, t_rw - 3, seq_len=6)
-    np.testing.assert_array_equal(b["reworked"], [0, 0, 0, 1, 1, 1])
-    np.testing.assert_array_equal(b["phase"], [4, 4, 4, 2, 2, 2])
-    assert ds.episodes[0].reworked[-1] == 1
-    assert not _dataset(wiping_phases()).episodes[0].reworked.any()

@@ -89,7 +89,6 @@ def audit_episode(policy: TractPolicy, manager: PhaseManager, ep: Episode, graph
     """Replay one 30 Hz episode through ``policy`` (a routed TractPolicy) and ``manager``."""
     H, K = policy.horizon, policy.cfg.exec_len
     label = ep.phase.astype(np.int64)
-    reworked = graph.rework_context(label.tolist())
     k_star = boundary_targets(label, H, graph)
     T = len(label)
     k_pred = np.empty(T, dtype=np.int64)
@@ -103,7 +102,7 @@ def audit_episode(policy: TractPolicy, manager: PhaseManager, ep: Episode, graph
         ev = policy.observe(obs, ep.action[max(0, t - K) : t], manager.phase)
         raw[t] = ev.raw_phase
         accepted[t] = manager.step(ev.raw_phase, ev.p_adv, ev.e_rw, v_tick=True).phase
-        chunk = policy.generate(int(label[t]), bool(reworked[t]))
+        chunk = policy.generate(int(label[t]))
         k_pred[t] = int(np.argmax(chunk.pi))
         monotone[t] = bool(np.all(np.diff(chunk.gamma) >= -1e-6))
     true, pred = k_star < H, k_pred < H

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from tract_core.policy.config import PolicyConfig
-from tract_core.policy.decoder import ChunkDecoder, ChunkOutput, accepted_token, rework_embedding
+from tract_core.policy.decoder import ChunkDecoder, ChunkOutput
 from tract_core.spaces import ACTION_DIM, STATE_DIM
 
 
@@ -58,14 +58,13 @@ class ActGenerator(nn.Module):
         self.decoder = ChunkDecoder(cfg)
         self.head = nn.Linear(cfg.d_model, ACTION_DIM)
         self.phase_emb = nn.Embedding(cfg.num_phases, cfg.d_model) if cfg.uses_phase else None
-        self.rework_emb = rework_embedding(cfg) if cfg.uses_phase else None
 
-    def forward(self, memory: Tensor, phase: Tensor | None, reworked: Tensor | None = None) -> ChunkOutput:
+    def forward(self, memory: Tensor, phase: Tensor | None) -> ChunkOutput:
         token = None
         if self.phase_emb is not None:
             if phase is None:
                 raise ValueError("act_phase decodes for an accepted phase; got None")
-            token = accepted_token(self.phase_emb, self.rework_emb, phase, reworked)
+            token = self.phase_emb(phase)
         z = self.decoder(self.queries.expand(memory.shape[0], -1, -1), memory, token)
         raw = self.head(z)
         return ChunkOutput(raw=raw, z=z, actions=raw)

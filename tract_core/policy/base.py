@@ -38,9 +38,6 @@ class Policy(Protocol):
         """Encode this tick's observation once; None for policies without phase heads (A0)."""
         ...
 
-    def generate(self, phase: int | None, reworked: bool = False) -> Chunk:
-        """Decode a chunk from the last observation for the accepted phase (None for A0).
-
-        ``reworked`` is the Manager's r_t (a rework edge accepted this episode); only a policy with
-        ``PolicyConfig.rework_context`` reads it."""
+    def generate(self, phase: int | None) -> Chunk:
+        """Decode a chunk from the last observation for the accepted phase (None for A0)."""
         ...

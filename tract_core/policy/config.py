@@ -34,7 +34,6 @@ class PolicyConfig:
     dropout: float = 0.1
     cnn_channels: tuple[int, ...] = (32, 64)  # patchify stem and one stride-2 conv, then one to d_model
     head_hidden: int = 128  # H_shared (and the flat action path before capacity matching)
-    rework_context: bool = False  # generators also read r_t, a rework accepted (decoder.accepted_token)
     # ACT's CVAE (train only)
     latent_dim: int = 32
     vae_layers: int = 2

@@ -54,29 +54,6 @@ class ChunkDecoder(nn.Module):
         return self.decoder(queries, memory)
 
 
-def rework_embedding(cfg: PolicyConfig) -> nn.Embedding | None:
-    """Emb(r_t) of ``PolicyConfig.rework_context``, or None when the generator does not read r_t."""
-    return nn.Embedding(2, cfg.d_model) if cfg.rework_context else None
-
-
-def accepted_token(
-    phase_emb: nn.Embedding, rework_emb: nn.Embedding | None, phase: Tensor, reworked: Tensor | None
-) -> Tensor:
-    """The accepted-state token [N, d] every phase-conditioned generator appends to M_t.
-
-    Emb(c_t), plus Emb(r_t) with the rework context, r_t = 1 once the Manager has accepted a
-    registered rework edge (P4 -> P2) in this episode. Without it a re-wipe's P2/P3 and the first
-    pass share one input although the expert wipes a small box in the one and the whole routine
-    in the other (docs/policy.md, "The rework context").
-    """
-    token = phase_emb(phase)
-    if rework_emb is None:
-        return token
-    if reworked is None:
-        raise ValueError("this generator reads the rework context r_t; got None")
-    return token + rework_emb(reworked.long())
-
-
 class ArmGripperHead(nn.Module):
     """MLP d -> hidden -> 7: 6-D normalised arm action and one gripper logit (H_shared, flat path)."""
 

@@ -12,13 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from tract_core.policy.config import PolicyConfig
-from tract_core.policy.decoder import (
-    ArmGripperHead,
-    ChunkDecoder,
-    ChunkOutput,
-    accepted_token,
-    rework_embedding,
-)
+from tract_core.policy.decoder import ArmGripperHead, ChunkDecoder, ChunkOutput
 from tract_core.policy.routed import RoutedGenerator
 
 
@@ -27,12 +21,11 @@ class FlatGenerator(nn.Module):
         super().__init__()
         self.queries = nn.Parameter(torch.randn(cfg.horizon, cfg.d_model) * 0.02)
         self.phase_emb = nn.Embedding(cfg.num_phases, cfg.d_model)
-        self.rework_emb = rework_embedding(cfg)
         self.decoder = ChunkDecoder(cfg)
         self.head = ArmGripperHead(cfg.d_model, matched_hidden(cfg) if hidden is None else hidden)
 
-    def forward(self, memory: Tensor, phase: Tensor, reworked: Tensor | None = None) -> ChunkOutput:
-        token = accepted_token(self.phase_emb, self.rework_emb, phase, reworked)
+    def forward(self, memory: Tensor, phase: Tensor) -> ChunkOutput:
+        token = self.phase_emb(phase)
         z = self.decoder(self.queries.expand(memory.shape[0], -1, -1), memory, token)
         return ChunkOutput(raw=self.head(z), z=z)
 

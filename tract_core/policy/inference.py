@@ -25,19 +25,14 @@ from tract_core.spaces import ACTION_DIM, STATE_DIM
 
 
 class _Decode(nn.Module):
-    """M_t, c_t, r_t -> (actions [H, 7] in environment units, γ [H], π [H+1]) for batch 1."""
+    """M_t, c_t -> (actions [H, 7] in environment units, γ [H], π [H+1]) for batch 1."""
 
     def __init__(self, model: TractModel) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, memory: Tensor, phase: Tensor, reworked: Tensor) -> tuple[Tensor, ...]:
-        cfg = self.model.cfg
-        out = self.model.decode(
-            memory,
-            phase if cfg.uses_phase else None,
-            reworked=reworked if cfg.rework_context else None,
-        )
+    def forward(self, memory: Tensor, phase: Tensor) -> tuple[Tensor, ...]:
+        out = self.model.decode(memory, phase if self.model.cfg.uses_phase else None)
         actions = self.model.norm.unaction(out.actions[0])
         actions = torch.cat([actions[:, :6], actions[:, 6:].clamp(0.0, 1.0)], dim=-1)
         if out.gamma is None:
@@ -103,8 +98,7 @@ def trace_tick(model: TractModel, device: torch.device) -> TickGraphs:
     encode = _freeze(model.encoder, (images, state, hist, mask), device)
     with torch.no_grad():
         memory = model.encode(images, state, hist, mask)
-    reworked = torch.ones(1, dtype=torch.long, device=device)
-    decode = _freeze(_Decode(model), (memory, phase, reworked), device)
+    decode = _freeze(_Decode(model), (memory, phase), device)
     evidence = None
     if model.phase_heads is not None:
         x = torch.randn(1, STATE_DIM + ACTION_DIM, generator=gen).to(device)

@@ -63,25 +63,17 @@ class TractModel(nn.Module):
         return self.encoder(images, state, exec_hist, exec_mask, latent)
 
     def decode(
-        self,
-        memory: Tensor,
-        phase: Tensor | None,
-        oracle_gamma: Tensor | None = None,
-        gate_mix: float = 1.0,
-        reworked: Tensor | None = None,
+        self, memory: Tensor, phase: Tensor | None, oracle_gamma: Tensor | None = None, gate_mix: float = 1.0
     ) -> ChunkOutput:
-        """The chunk for accepted phases ``phase`` [N] (None for A0), with normalised 7-D ``actions``.
-
-        ``reworked`` [N] is the rework context r_t, read only by a generator with
-        ``PolicyConfig.rework_context``."""
+        """The chunk for accepted phases ``phase`` [N] (None for A0), with normalised 7-D ``actions``."""
         if self.cfg.is_act:
-            return self.generator(memory, phase, reworked)
+            return self.generator(memory, phase)
         if phase is None:
             raise ValueError(f"{self.cfg.arch} decodes for an accepted phase; got None")
         if self.cfg.routed:
-            out = self.generator(memory, phase, oracle_gamma, gate_mix, reworked)
+            out = self.generator(memory, phase, oracle_gamma, gate_mix)
         else:
-            out = self.generator(memory, phase, reworked)
+            out = self.generator(memory, phase)
         out.actions = self.raw_to_actions(out.raw)
         return out
 
@@ -126,12 +118,11 @@ class TractModel(nn.Module):
             terms["kl"] = L.kl_standard_normal(mu, logvar)
         memory = self.encode(images, state, exec_hist, exec_mask, latent)
         phase = batch["phase"].flatten(0, 1) if cfg.uses_phase else None
-        reworked = batch["reworked"].flatten(0, 1) if cfg.rework_context else None
         oracle = k_star = None
         if cfg.routed:
             k_star = batch["k_star"].flatten(0, 1)
             oracle = routing.hard_gate(k_star, cfg.horizon)
-        out = self.decode(memory, phase, oracle, stage.gate_mix, reworked)
+        out = self.decode(memory, phase, oracle, stage.gate_mix)
 
         if "action" in want:
             arm = slice(None) if cfg.is_act else slice(0, 6)

@@ -20,13 +20,7 @@ from torch import Tensor, nn
 
 from tract_core import routing
 from tract_core.policy.config import PolicyConfig
-from tract_core.policy.decoder import (
-    ArmGripperHead,
-    ChunkDecoder,
-    ChunkOutput,
-    accepted_token,
-    rework_embedding,
-)
+from tract_core.policy.decoder import ArmGripperHead, ChunkDecoder, ChunkOutput
 
 
 class BoundaryEstimator(nn.Module):
@@ -65,7 +59,6 @@ class RoutedGenerator(nn.Module):
         P, H, d = cfg.num_phases, cfg.horizon, cfg.d_model
         self.queries = nn.Parameter(torch.randn(P, H, d) * 0.02)  # Q^(p)
         self.phase_emb = nn.Embedding(P, d)
-        self.rework_emb = rework_embedding(cfg)
         self.boundary = BoundaryEstimator(cfg)
         self.decoder = ChunkDecoder(cfg)
         self.shared = ArmGripperHead(d, cfg.head_hidden)  # H_shared
@@ -73,19 +66,14 @@ class RoutedGenerator(nn.Module):
         self.graph = cfg.graph
 
     def forward(
-        self,
-        memory: Tensor,
-        phase: Tensor,
-        oracle_gamma: Tensor | None = None,
-        gate_mix: float = 1.0,
-        reworked: Tensor | None = None,
+        self, memory: Tensor, phase: Tensor, oracle_gamma: Tensor | None = None, gate_mix: float = 1.0
     ) -> ChunkOutput:
         """Decode for accepted phases ``phase`` [N].
 
         With ``oracle_gamma`` (the true route gate 1[j >= k*], routing.hard_gate) the gate used is
         (1 - gate_mix) γ* + gate_mix γ: 0 = oracle routes, 1 = predicted soft gates (the curriculum).
         """
-        token = accepted_token(self.phase_emb, self.rework_emb, phase, reworked)
+        token = self.phase_emb(phase)
         logits = self.boundary(memory, token)
         gamma_pred = routing.boundary_gate(torch.softmax(logits, dim=-1))
         gamma = gamma_pred

@@ -118,16 +118,14 @@ class TractPolicy:
         )
 
     @torch.inference_mode()
-    def generate(self, phase: int | None, reworked: bool = False) -> Chunk:
-        """Decode the chunk of the last observation for accepted phase ``phase`` (ignored by A0) and
-        rework context ``reworked`` (read with ``PolicyConfig.rework_context`` only)."""
+    def generate(self, phase: int | None) -> Chunk:
+        """Decode the chunk of the last observation for accepted phase ``phase`` (ignored by A0)."""
         if self._memory is None:
             raise RuntimeError("generate() needs an observe() of this tick first")
         if self.uses_phase and phase is None:
             raise ValueError(f"{self.cfg.arch} generates for an accepted phase; got None")
         ph = torch.tensor([int(phase) if self.uses_phase else 0], device=self.device)
-        rw = torch.tensor([int(reworked)], device=self.device)
-        out = [t.double().cpu().numpy() for t in self._graphs.decode(self._memory, ph, rw)]
+        out = [t.double().cpu().numpy() for t in self._graphs.decode(self._memory, ph)]
         if len(out) == 1:
             return Chunk(actions=out[0], gamma=None, pi=None)
         actions, gamma, pi = out

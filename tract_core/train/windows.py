@@ -8,8 +8,6 @@ A sample is L consecutive ticks t0..t0+L-1 of one episode. Per tick t it carries
   h_exec (Eq. 1: a^exec_{<t});
 - the expert chunk a*_{t..t+H-1}, its padding mask past the episode end, the route labels
   c_{t+j} (-1 on padding) and the hard boundary target k*_t of Eq. 5 (tract_core.routing);
-- the rework context r_t (1 once the labels crossed a rework edge), the generator's input beside
-  c_t when ``PolicyConfig.rework_context`` is set;
 - the Manager targets. At run time the accepted phase c_{t-1} lags the label after a boundary
   until the Manager accepts it (debounce, thresholds), however long that takes. So c_{t-1} is drawn
   per sample: with d ~ U{0..lag_max}, d = 0 gives the label of the previous tick and d > 0 gives
@@ -92,7 +90,6 @@ class _EpisodeArrays:
     seg_prev: np.ndarray  # [T] phase of the segment before t's (t's own in the first segment)
     ends_in_rework: np.ndarray  # [T] t's segment is followed by a rework edge (say P4 -> P2)
     at_end_pose: np.ndarray  # [T] the hand is within pose_tol of where t's segment ends
-    reworked: np.ndarray  # [T] the rework context r_t: a rework edge was crossed at or before t
     ink: np.ndarray  # [T] log(1 + visible ink [cm²]) of the overhead frame, NaN without that view
     lowdim: np.ndarray  # [T, 20]: (s_τ, a_{τ-1})
     fut_idx: np.ndarray  # [T, H] clipped indices of t+j
@@ -203,7 +200,6 @@ class WindowDataset:
             seg_prev=segment_predecessor(phase),
             ends_in_rework=segment_ends_in_rework(phase, self._rework),
             at_end_pose=holds_end_pose(phase, ep.state[:, :3], self.cfg.pose_tol),
-            reworked=self.graph.rework_context(phase.tolist()),
             ink=ink_target(ep, self.cfg.cameras),
             lowdim=np.concatenate([state, prev_cmd], axis=1),
             fut_idx=fut_idx,
@@ -238,7 +234,6 @@ class WindowDataset:
             parts["exec_hist"].append(a.action[a.hist_idx[ticks]])
             parts["exec_mask"].append(a.hist_mask[ticks])
             parts["phase"].append(a.phase[ticks])
-            parts["reworked"].append(a.reworked[ticks])
             parts["prev_phase"].append(prev)
             parts["actions"].append(a.action[a.fut_idx[ticks]])
             parts["action_pad"].append(a.pad[ticks])
@@ -286,7 +281,6 @@ _SEQ_KEYS = (
     "exec_hist",
     "exec_mask",
     "phase",
-    "reworked",
     "prev_phase",
     "actions",
     "action_pad",
