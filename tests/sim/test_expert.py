@@ -1,4 +1,5 @@
 import json
+from dataclasses import replace
 from itertools import pairwise
 
 import numpy as np
@@ -76,6 +77,25 @@ def test_stroke_plan_is_one_routine():
         assert np.all(np.sign(pts[1::2, 1] - pts[::2, 1]) == [1, -1, 1])  # boustrophedon
     spread = np.ptp(np.stack(plans), axis=0)
     assert np.all(spread[:, 0] <= 2 * c.column_jitter) and np.all(spread[:, 1] <= c.overshoot[1] + 1e-9)
+
+
+def test_edge_margin_moves_the_outer_columns_out_and_keeps_the_overlap():
+    env = WipeEnv(EnvConfig(render=False))
+    try:
+        env.reset(seed=0)
+        sc, h, (bx, by) = env.config.scene, env.config.dirt.region_half, env.config.scene.board_center
+        region = np.array([bx - h, by - h, bx + h, by + h])
+        no_jitter = ExpertConfig(column_jitter=0.0)
+        plain = np.array(ScriptedExpert(env, np.random.default_rng(0), no_jitter).plan(region))
+        wider = replace(no_jitter, edge_margin=0.015)
+        margin = np.array(ScriptedExpert(env, np.random.default_rng(0), wider).plan(region))
+    finally:
+        env.close()
+    px = sc.pad_half[0]
+    np.testing.assert_allclose(plain[::2, 0][[0, -1]] + [-px, px], [bx - h, bx + h])  # v3: no margin
+    np.testing.assert_allclose(margin[::2, 0][[0, -1]] + [-px, px], [bx - h - 0.015, bx + h + 0.015])
+    assert len(margin) == len(plain) == 6
+    assert np.diff(margin[::2, 0]).max() <= 2 * px * (1 - wider.column_overlap) + 1e-9
 
 
 REWORK_SEED = 2  # re-wipes once at nominal friction (inspections read 3.93, then 0.00 cm²)

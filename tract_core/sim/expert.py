@@ -67,6 +67,7 @@ class ExpertConfig:
     press_depth: tuple[float, float] = (0.010, 0.015)  # attractor below the board top [m]
     column_overlap: float = 0.25  # least overlap of neighbouring columns, as a fraction of the pad width
     column_jitter: float = 0.008  # [m]
+    edge_margin: float = 0.0  # [m] the outer columns' pad edges overhang the region's x edges (v3: 0)
     overshoot: tuple[float, float] = (0.0, 0.015)  # stroke ends past the dirt region [m]
     yaw_noise: float = 0.08  # pad yaw on the board [rad]
     hover: float = 0.06  # pad height above the board before the contact descent [m]
@@ -228,17 +229,20 @@ class ScriptedExpert:
 
         Columns run along y, from the near (−x) column outwards, spaced at most
         2·pad_half_x·(1 − ``column_overlap``) apart, so a 20 cm region under the 10 cm pad gets three
-        columns (5 cm apart) and a small re-wipe box one or two. The first stroke starts at the y end
+        columns (5 cm apart) and a small re-wipe box one or two. The outer columns' pad edges lie
+        ``edge_margin`` outside the region (0 in Benchmark v3: the pad's edge on the region's edge,
+        so a column jittered inwards leaves a strip). The first stroke starts at the y end
         nearer the holder, where the tool comes from on the first wipe, and every re-wipe keeps that
         routine.
         """
         c, sc = self.config, self.env.config.scene
         px, py = sc.pad_half[:2]
         x_lo, y_lo, x_hi, y_hi = region
-        span = x_hi - x_lo - 2 * px  # between the outermost column centres
+        m = c.edge_margin
+        span = x_hi - x_lo - 2 * (px - m)  # between the outermost column centres
         wide = span > 0  # else one stroke down the middle
         n = 1 + int(np.ceil(span / (2 * px * (1 - c.column_overlap)) - 1e-9)) if wide else 1
-        xs = np.linspace(x_lo + px, x_hi - px, n) if wide else np.full(1, 0.5 * (x_lo + x_hi))
+        xs = np.linspace(x_lo + px - m, x_hi - px + m, n) if wide else np.full(1, 0.5 * (x_lo + x_hi))
         xs = xs + self.rng.uniform(-c.column_jitter, c.column_jitter, len(xs))
         over = self.rng.uniform(*c.overshoot)
         ya, yb = y_lo + py - over, y_hi - py + over
