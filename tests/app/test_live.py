@@ -7,6 +7,7 @@ import time
 
 import httpx
 import numpy as np
+from polling import wait_for
 
 from app.viser_client import click, connect, receive
 
@@ -79,7 +80,8 @@ def test_gui_click_applies_the_command(stack):
     time.sleep(0.2)
     assert stack.session.status.tick == tick
     asyncio.run(press("Resume"))
-    assert "running" in stack.controls.status.content
+    # the session flips its state inside resume(); the click handler writes the status line after
+    wait_for(lambda: "running" in stack.controls.status.content, 5.0, "the status line's 'running'")
 
 
 def test_two_tabs_watch_the_same_run(stack):
