@@ -256,7 +256,7 @@ def keep_nominal_stages(
 
 @torch.no_grad()
 def collect_evidence(
-    model: TractModel, data: WindowDataset, chunk: int, device: torch.device
+    model: TractModel, data: WindowDataset, chunk: int, device: torch.device, progress: bool = False
 ) -> list[EpisodeEvidence]:
     """The trained heads on every training demonstration, p_adv and e_rw for every possible c_{t-1}.
 
@@ -266,7 +266,7 @@ def collect_evidence(
     model.eval()
     heads, P = model.phase_heads, model.cfg.num_phases
     out = []
-    for e in range(len(data.episodes)):
+    for e in tqdm(range(len(data.episodes)), desc="calibration replay", unit="ep", disable=not progress):
         raw, adv, rw = [], [], []
         for _, b in data.episode_chunks(e, chunk):
             b = _to_device(b, device)
@@ -300,7 +300,7 @@ def calibrate_manager(model: TractModel, data: WindowDataset, cfg: TrainConfig, 
     if path.is_file():
         return json.loads(path.read_text())
     t0 = time.perf_counter()
-    evidence = collect_evidence(model, data, cfg.replay_chunk, ctx.dist.device)
+    evidence = collect_evidence(model, data, cfg.replay_chunk, ctx.dist.device, ctx.progress)
     t1 = time.perf_counter()
     result = calibrate(evidence, model.cfg.graph, cfg.calibration)
     report = {
