@@ -53,20 +53,25 @@ def test_episode_layout(episode):
     assert episode.action[:, 6].max() == 1.0 and episode.action[-1, 6] == 0.0
 
 
-def test_stroke_plan_is_one_routine():
+@pytest.fixture(scope="module")
+def planning_env():
+    """A reset fixed-scene env and the full dirt region [x_lo, y_lo, x_hi, y_hi] the first pass plans."""
+    env = WipeEnv(EnvConfig(render=False))
+    env.reset(seed=0)
+    h, (bx, by) = env.config.dirt.region_half, env.config.scene.board_center
+    yield env, np.array([bx - h, by - h, bx + h, by + h])
+    env.close()
+
+
+def test_stroke_plan_is_one_routine(planning_env):
     """Every episode plans the full region the same way: three columns from the near (-x) side, 5 cm
     apart (at most 2·pad_half_x·(1 - column_overlap)), starting at the y end nearer the holder and
     alternating; only the column jitter and the overshoot differ between episodes."""
-    env = WipeEnv(EnvConfig(render=False))
-    try:
-        env.reset(seed=0)
-        c, sc = ExpertConfig(), env.config.scene
-        h, (bx, by) = env.config.dirt.region_half, sc.board_center
-        region = np.array([bx - h, by - h, bx + h, by + h])
-        plans = [np.array(ScriptedExpert(env, np.random.default_rng(s)).plan(region)) for s in range(8)]
-        holder_y = env.holder_pose[0][1]
-    finally:
-        env.close()
+    env, region = planning_env
+    c, sc = ExpertConfig(), env.config.scene
+    by = sc.board_center[1]
+    plans = [np.array(ScriptedExpert(env, np.random.default_rng(s)).plan(region)) for s in range(8)]
+    holder_y = env.holder_pose[0][1]
     for pts in plans:
         assert pts.shape == (6, 2)
         gaps, widest = np.diff(pts[::2, 0]), 2 * sc.pad_half[0] * (1 - c.column_overlap)
@@ -79,21 +84,16 @@ def test_stroke_plan_is_one_routine():
     assert np.all(spread[:, 0] <= 2 * c.column_jitter) and np.all(spread[:, 1] <= c.overshoot[1] + 1e-9)
 
 
-def test_edge_margin_moves_the_outer_columns_out_and_keeps_the_overlap():
-    env = WipeEnv(EnvConfig(render=False))
-    try:
-        env.reset(seed=0)
-        sc, h, (bx, by) = env.config.scene, env.config.dirt.region_half, env.config.scene.board_center
-        region = np.array([bx - h, by - h, bx + h, by + h])
-        no_jitter = ExpertConfig(column_jitter=0.0)
-        plain = np.array(ScriptedExpert(env, np.random.default_rng(0), no_jitter).plan(region))
-        wider = replace(no_jitter, edge_margin=0.015)
-        margin = np.array(ScriptedExpert(env, np.random.default_rng(0), wider).plan(region))
-    finally:
-        env.close()
-    px = sc.pad_half[0]
-    np.testing.assert_allclose(plain[::2, 0][[0, -1]] + [-px, px], [bx - h, bx + h])  # v3: no margin
-    np.testing.assert_allclose(margin[::2, 0][[0, -1]] + [-px, px], [bx - h - 0.015, bx + h + 0.015])
+def test_edge_margin_moves_the_outer_columns_out_and_keeps_the_overlap(planning_env):
+    env, region = planning_env
+    no_jitter = ExpertConfig(column_jitter=0.0)
+    wider = replace(no_jitter, edge_margin=0.015)
+    plain, margin = (
+        np.array(ScriptedExpert(env, np.random.default_rng(0), c).plan(region)) for c in (no_jitter, wider)
+    )
+    px, (x_lo, x_hi) = env.config.scene.pad_half[0], region[[0, 2]]
+    np.testing.assert_allclose(plain[::2, 0][[0, -1]] + [-px, px], [x_lo, x_hi])  # v3: no margin
+    np.testing.assert_allclose(margin[::2, 0][[0, -1]] + [-px, px], [x_lo - 0.015, x_hi + 0.015])
     assert len(margin) == len(plain) == 6
     assert np.diff(margin[::2, 0]).max() <= 2 * px * (1 - wider.column_overlap) + 1e-9
 
