@@ -12,12 +12,12 @@ from collections.abc import Iterable
 
 from tract_core.errors import UsageError
 
-BENCHMARK = "wipe-v3"  # protocol version of the world: scene, cameras, friction, expert, judge
+BENCHMARK = "wipe-v4"  # protocol version of the world: scene, cameras, friction, expert, judge
 # Revisions of BENCHMARK's trial protocol that change no demonstration (every demo runs in a fresh env),
 # so its datasets and checkpoints stay valid; a Table I names the revision it ran under.
-# 2: reset's observation reports the new scene's contact force, not the one the last episode ended
-#    with, so a trial no longer depends on which trial its worker ran before it.
-PROTOCOL_REVISION = 2
+# wipe-v4 starts at 1 and keeps wipe-v3's revision 2 (reset's observation reports the new scene's
+# contact force, not the one the last episode ended with).
+PROTOCOL_REVISION = 1
 LEGACY_BENCHMARK = "wipe-v1"  # what a dataset or checkpoint made before the world was recorded holds
 CAMERAS: tuple[str, ...] = ("external", "wrist", "overhead")  # every policy camera the scene has
 SCENES: tuple[str, ...] = ("fixed", "randomized")  # the holder pose: fixed, or jittered per seed

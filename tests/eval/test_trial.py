@@ -20,7 +20,7 @@ def env():
 
 
 def test_expert_trial_succeeds_without_ambiguity_or_stall(env, tmp_path):
-    seed = 5  # perturbed friction, one P4 -> P2 re-wipe
+    seed = 2  # perturbed friction, one P4 -> P2 re-wipe (inspections read 2.45, then 0.00 cm²)
     policy = ExpertPolicy(env, lambda: loop.info, seed=seed)
     loop = ControlLoop(env, policy, "A1")
     row = run_trial(loop, TrialSpec("A1", "perturbed", seed), EvalConfig(), tmp_path)

@@ -26,7 +26,7 @@ def test_expert_completes_a_legal_sequence(episode):
     # 15-50 s of sim time: a wipe, stepping back to inspect off the board, the return
     assert m["n_ticks"] == len(episode) and 450 < len(episode) < 1500
     assert m["source"] == "scripted" and m["seed"] == 1 and m["friction"]["condition"] == "nominal"
-    assert m["scene"] == "fixed" and m["benchmark"] == BENCHMARK == "wipe-v3"
+    assert m["scene"] == "fixed" and m["benchmark"] == BENCHMARK == "wipe-v4"
     xy, z, yaw = m["tool_rest_error"]
     assert xy < 0.015 and abs(z) < 0.005 and yaw < 0.15
     # the nominal board's sticky spot makes it push (extra lead), never past push_max
@@ -86,19 +86,20 @@ def test_stroke_plan_is_one_routine(planning_env):
 
 def test_edge_margin_moves_the_outer_columns_out_and_keeps_the_overlap(planning_env):
     env, region = planning_env
-    no_jitter = ExpertConfig(column_jitter=0.0)
-    wider = replace(no_jitter, edge_margin=0.015)
-    plain, margin = (
-        np.array(ScriptedExpert(env, np.random.default_rng(0), c).plan(region)) for c in (no_jitter, wider)
+    wider = ExpertConfig(column_jitter=0.0)  # v4's 2 cm margin
+    plain = replace(wider, edge_margin=0.0)  # v3's
+    plain_pts, margin_pts = (
+        np.array(ScriptedExpert(env, np.random.default_rng(0), c).plan(region)) for c in (plain, wider)
     )
     px, (x_lo, x_hi) = env.config.scene.pad_half[0], region[[0, 2]]
-    np.testing.assert_allclose(plain[::2, 0][[0, -1]] + [-px, px], [x_lo, x_hi])  # v3: no margin
-    np.testing.assert_allclose(margin[::2, 0][[0, -1]] + [-px, px], [x_lo - 0.015, x_hi + 0.015])
-    assert len(margin) == len(plain) == 6
-    assert np.diff(margin[::2, 0]).max() <= 2 * px * (1 - wider.column_overlap) + 1e-9
+    assert wider.edge_margin == 0.02
+    np.testing.assert_allclose(plain_pts[::2, 0][[0, -1]] + [-px, px], [x_lo, x_hi])
+    np.testing.assert_allclose(margin_pts[::2, 0][[0, -1]] + [-px, px], [x_lo - 0.02, x_hi + 0.02])
+    assert len(margin_pts) == len(plain_pts) == 6
+    assert np.diff(margin_pts[::2, 0]).max() <= 2 * px * (1 - wider.column_overlap) + 1e-9
 
 
-REWORK_SEED = 2  # re-wipes once at nominal friction (inspections read 3.93, then 0.00 cm²)
+REWORK_SEED = 2  # re-wipes once at nominal friction (inspections read 2.82, then 0.00 cm²)
 
 
 @pytest.fixture(scope="module")

@@ -67,7 +67,7 @@ class ExpertConfig:
     press_depth: tuple[float, float] = (0.010, 0.015)  # attractor below the board top [m]
     column_overlap: float = 0.25  # least overlap of neighbouring columns, as a fraction of the pad width
     column_jitter: float = 0.008  # [m]
-    edge_margin: float = 0.0  # [m] the outer columns' pad edges overhang the region's x edges (v3: 0)
+    edge_margin: float = 0.02  # [m] the outer columns' pad edges overhang the region's x edges (v3: 0)
     overshoot: tuple[float, float] = (0.0, 0.015)  # stroke ends past the dirt region [m]
     yaw_noise: float = 0.08  # pad yaw on the board [rad]
     hover: float = 0.06  # pad height above the board before the contact descent [m]
@@ -228,12 +228,12 @@ class ScriptedExpert:
         """Boustrophedon pad-centre waypoints covering region = [x_lo, y_lo, x_hi, y_hi] (world).
 
         Columns run along y, from the near (−x) column outwards, spaced at most
-        2·pad_half_x·(1 − ``column_overlap``) apart, so a 20 cm region under the 10 cm pad gets three
-        columns (5 cm apart) and a small re-wipe box one or two. The outer columns' pad edges lie
-        ``edge_margin`` outside the region (0 in Benchmark v3: the pad's edge on the region's edge,
-        so a column jittered inwards leaves a strip). The first stroke starts at the y end
-        nearer the holder, where the tool comes from on the first wipe, and every re-wipe keeps that
-        routine.
+        2·pad_half_x·(1 − ``column_overlap``) apart. The outer columns' pad edges lie ``edge_margin``
+        outside the region (2 cm in Benchmark v4: the ±8 mm column jitter plus 1.2 cm of placement
+        error; 0 in v3, where a column jittered inwards left a strip), so a 20 cm region under the
+        10 cm pad gets three columns (7 cm apart) and a small re-wipe box one or two. The first
+        stroke starts at the y end nearer the holder, where the tool comes from on the first wipe,
+        and every re-wipe keeps that routine.
         """
         c, sc = self.config, self.env.config.scene
         px, py = sc.pad_half[:2]
