@@ -55,6 +55,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=Path,
         help="checkpoint root whose T_F control tick is timed beside the shipped one (policy)",
     )
+    parser.add_argument(
+        "--baseline-views",
+        type=lambda s: tuple(v for v in s.split(",") if v),
+        metavar="CAMS",
+        help="time beside it the shipped T_F restricted to these views, e.g. external,wrist (policy)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--repeats must be >= 1")
     if args.workers < 1 or (args.seeds is not None and args.seeds < 1):
         raise UsageError("--workers and --seeds must be >= 1")
+    if args.baseline is not None and args.baseline_views:
+        raise UsageError("give --baseline or --baseline-views, not both")
     module, func, _ = BENCHMARKS[args.name]
     result = getattr(importlib.import_module(module), func)(args)
     print(json.dumps(result, indent=2))

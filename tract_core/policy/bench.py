@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from tract_core.errors import UsageError
+from tract_core.policy.checkpoint import load_checkpoint, save_checkpoint
 from tract_core.policy.config import ARCHS, PolicyConfig
 from tract_core.policy.losses import ARCH_STAGES, StageSpec
 from tract_core.policy.model import build_model
@@ -161,6 +165,31 @@ def _control_tick(ticks: int, seed: int, root: Path) -> dict:
     }
 
 
+def view_subset(src: Path, dst: Path, cameras: tuple[str, ...]) -> Path:
+    """The checkpoint at ``src`` restricted to ``cameras``, written to ``dst``.
+
+    The encoder's CNN is shared by every view, so only the view embeddings are per view: the kept
+    views keep theirs and every other weight stays as it is. Tick latency depends on how many views
+    are encoded, not on the weights, so this times what the same model trained on that view set
+    costs, side by side with the checkpoint it comes from.
+    """
+    model, cfg, extra = load_checkpoint(src)
+    missing = sorted(set(cameras) - set(cfg.cameras))
+    if missing or not cameras:
+        raise UsageError(f"--baseline-views must name some of {list(cfg.cameras)}, got {list(cameras)}")
+    try:
+        sub_cfg = replace(cfg, cameras=tuple(cameras))
+    except ValueError as exc:
+        raise UsageError(f"--baseline-views {','.join(cameras)}: {exc}") from exc
+    keep = [cfg.cameras.index(c) for c in cameras]
+    state = model.state_dict()
+    state["encoder.view_emb"] = state["encoder.view_emb"][keep]
+    sub = build_model(sub_cfg)
+    sub.load_state_dict(state, strict=True)
+    world = {**extra.get("world", {}), "cameras": list(cameras)}
+    return save_checkpoint(dst, sub, sub_cfg, {**extra, "world": world})
+
+
 def _control_ticks(ticks: int, seed: int, baseline: Path | None) -> dict:
     """``control_tick_TF_ms`` of the shipped checkpoint and, given a baseline root, the baseline's,
     timed in alternating thirds so that load from other processes falls on both alike."""
@@ -188,6 +217,19 @@ def _control_ticks(ticks: int, seed: int, baseline: Path | None) -> dict:
 
 
 def bench_policy(args: argparse.Namespace) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        baseline, views = getattr(args, "baseline", None), getattr(args, "baseline_views", None)
+        if views:  # before any timing, so that bad views fail at once
+            from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root
+
+            baseline = Path(tmp)
+            view_subset(
+                checkpoint_dir(default_checkpoint_root(), "TF"), checkpoint_dir(baseline, "TF"), views
+            )
+        return _bench_policy(args, baseline, views)
+
+
+def _bench_policy(args: argparse.Namespace, baseline: Path | None, views: tuple[str, ...] | None) -> dict:
     threads_before = torch.get_num_threads()
     data, _ = synthetic_dataset(PolicyConfig(image_size=args.image_size), episodes=1, seed=args.seed)
     torch.manual_seed(args.seed)
@@ -201,7 +243,9 @@ def bench_policy(args: argparse.Namespace) -> dict:
         "targets_ms": {"p50": 5.0, "p99": 10.0},
         "archs": _latency(policies, data, args.repeats),
     }
-    result.update(_control_ticks(TICKS * args.repeats, args.seed, getattr(args, "baseline", None)))
+    if views:
+        result["baseline_views"] = list(views)
+    result.update(_control_ticks(TICKS * args.repeats, args.seed, baseline))
     torch.set_num_threads(TRAIN_THREADS)
     for arch, model in models.items():
         nominal = sum(p.numel() for p in model.nominal_parameters())
