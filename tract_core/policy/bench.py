@@ -190,19 +190,20 @@ def view_subset(src: Path, dst: Path, cameras: tuple[str, ...]) -> Path:
     return save_checkpoint(dst, sub, sub_cfg, {**extra, "world": world})
 
 
-def _control_ticks(ticks: int, seed: int, baseline: Path | None) -> dict:
+def _control_ticks(repeats: int, seed: int, baseline: Path | None) -> dict:
     """``control_tick_TF_ms`` of the shipped checkpoint and, given a baseline root, the baseline's,
-    timed in alternating thirds so that load from other processes falls on both alike."""
+    timed in ``repeats`` alternating rounds of TICKS ticks (medians over the rounds), so that load
+    from other processes falls on both alike; alone, one round of ``repeats`` x TICKS ticks."""
     from tract_core.eval.checkpoints import default_checkpoint_root
 
     roots = {"control_tick_TF_ms": default_checkpoint_root()}
     if baseline is not None:
         roots["control_tick_TF_ms_baseline"] = baseline
-    rounds = 3 if baseline is not None else 1
+    rounds, ticks = (repeats, TICKS) if baseline is not None else (1, TICKS * repeats)
     parts: dict[str, list[dict]] = {k: [] for k in roots}
     for _ in range(rounds):
         for key, root in roots.items():
-            parts[key].append(_control_tick(ticks // rounds, seed, root))
+            parts[key].append(_control_tick(ticks, seed, root))
     out = {}
     for key, runs in parts.items():
         out[key] = {
@@ -245,7 +246,7 @@ def _bench_policy(args: argparse.Namespace, baseline: Path | None, views: tuple[
     }
     if views:
         result["baseline_views"] = list(views)
-    result.update(_control_ticks(TICKS * args.repeats, args.seed, baseline))
+    result.update(_control_ticks(args.repeats, args.seed, baseline))
     torch.set_num_threads(TRAIN_THREADS)
     for arch, model in models.items():
         nominal = sum(p.numel() for p in model.nominal_parameters())
