@@ -174,8 +174,7 @@ def view_subset(src: Path, dst: Path, cameras: tuple[str, ...]) -> Path:
     costs, side by side with the checkpoint it comes from.
     """
     model, cfg, extra = load_checkpoint(src)
-    missing = sorted(set(cameras) - set(cfg.cameras))
-    if missing or not cameras:
+    if not cameras or not set(cameras) <= set(cfg.cameras):
         raise UsageError(f"--baseline-views must name some of {list(cfg.cameras)}, got {list(cameras)}")
     try:
         sub_cfg = replace(cfg, cameras=tuple(cameras))
@@ -227,10 +226,13 @@ def bench_policy(args: argparse.Namespace) -> dict:
             view_subset(
                 checkpoint_dir(default_checkpoint_root(), "TF"), checkpoint_dir(baseline, "TF"), views
             )
-        return _bench_policy(args, baseline, views)
+        result = _bench_policy(args, baseline)
+    if views:
+        result["baseline_views"] = list(views)
+    return result
 
 
-def _bench_policy(args: argparse.Namespace, baseline: Path | None, views: tuple[str, ...] | None) -> dict:
+def _bench_policy(args: argparse.Namespace, baseline: Path | None) -> dict:
     threads_before = torch.get_num_threads()
     data, _ = synthetic_dataset(PolicyConfig(image_size=args.image_size), episodes=1, seed=args.seed)
     torch.manual_seed(args.seed)
@@ -244,8 +246,6 @@ def _bench_policy(args: argparse.Namespace, baseline: Path | None, views: tuple[
         "targets_ms": {"p50": 5.0, "p99": 10.0},
         "archs": _latency(policies, data, args.repeats),
     }
-    if views:
-        result["baseline_views"] = list(views)
     result.update(_control_ticks(args.repeats, args.seed, baseline))
     torch.set_num_threads(TRAIN_THREADS)
     for arch, model in models.items():
