@@ -134,3 +134,37 @@ def test_eval_shipped_checkpoints(tmp_path):
     out = tmp_path / "D"
     assert main(["eval", "--variants", "TF,TR", "--trials", "2", "--out", str(out), "--no-progress"]) == 0
     _check_outputs(out, ["TF", "TR"], 2)
+
+
+def test_resume_keeps_the_finished_trials_and_refuses_another_protocol(tmp_path, capsys):
+    root, other = random_checkpoints(tmp_path / "ckpt"), random_checkpoints(tmp_path / "other")
+    out = tmp_path / "out"
+
+    def sweep(trials: int, *, ckpt=root, limit: str = "1", to=out, resume: bool = True) -> list[str]:
+        args = ["eval", "--variants", "TF", "--seed", "3", "--trials", str(trials), "--time-limit", limit]
+        return [*args, "--checkpoints", str(ckpt), "--out", str(to), "--no-progress"] + ["--resume"] * resume
+
+    assert main(sweep(1, resume=False)) == 0
+    first = pl.read_parquet(out / "trials.parquet")
+    assert main(sweep(2)) == 0
+    assert "resuming: 1 of 2 trials finished earlier, 1 to run" in capsys.readouterr().out
+    both = _check_outputs(out, ["TF"], 2)
+    assert both["seed"].to_list() == [3, 4]
+    assert both.head(1).equals(first)  # kept as it was, wall time included: not run again
+
+    refused = {
+        "another time limit": sweep(2, limit="2"),
+        "trials it would drop": sweep(1),
+        "other checkpoints": sweep(2, ckpt=other),
+        "nothing to resume": sweep(2, to=tmp_path / "new"),
+    }
+    for why, args in refused.items():
+        assert main(args) == 2, why
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--resume:" in err, (why, err)
+    assert pl.read_parquet(out / "trials.parquet").equals(both)  # no refusal touched the run
+    assert not (tmp_path / "new").exists()
+
+    assert main(sweep(2)) == 0
+    assert "2 of 2 trials finished earlier, 0 to run" in capsys.readouterr().out
+    assert pl.read_parquet(out / "trials.parquet").equals(both)

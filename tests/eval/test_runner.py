@@ -1,4 +1,4 @@
-"""The trial runner: where a worker writes its files, and what Ctrl-C leaves behind."""
+"""The trial runner: where a worker writes its files, what Ctrl-C leaves behind, and --resume after it."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 from eval_standins import random_checkpoints
 
 from tract_core.backend import Shipped
+from tract_core.cli import main
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.eval.runner import MARKER, TrialWorker
 
@@ -45,7 +46,7 @@ def test_a_worker_that_sees_no_driver_storage_loads_shipped_checkpoints_and_retu
 
 
 @pytest.mark.slow
-def test_ctrl_c_writes_the_finished_trials_and_drops_the_cut_off_one(tmp_path):
+def test_ctrl_c_writes_the_finished_trials_drops_the_cut_off_one_and_resume_runs_the_rest(tmp_path):
     root = random_checkpoints(tmp_path / "ckpt")
     out = tmp_path / "out"
     args = ["eval", "--variants", "TF", "--trials", "3", "--time-limit", "2", "--checkpoints", str(root)]
@@ -68,3 +69,8 @@ def test_ctrl_c_writes_the_finished_trials_and_drops_the_cut_off_one(tmp_path):
     named = set(trials.select("recording", "board_start", "board_end").unpivot()["value"])
     written = {str(p.relative_to(out)) for d in ("recordings", "boards") for p in (out / d).iterdir()}
     assert written == named
+
+    assert main([*args, "--out", str(out), "--no-progress", "--resume"]) == 0  # the same command goes on
+    resumed = pl.read_parquet(out / "trials.parquet")
+    assert resumed["trial_id"].to_list() == ["TF_nominal_1000", "TF_nominal_1001", "TF_nominal_1002"]
+    assert resumed.head(1).equals(trials)

@@ -2,12 +2,13 @@
 
     tract eval --variants A0,A1,TP,TU,TR,TF --trials N --seed S --friction nominal|perturbed|both
                [--scene fixed|randomized] --out DIR [--workers W] [--checkpoints DIR]
-               [--time-limit SECONDS] [--no-record] [--backend local|ray [--address ADDR]]
+               [--time-limit SECONDS] [--no-record] [--backend local|ray [--address ADDR]] [--resume]
     tract eval --from-reviews DIR [--reviews recordings/reviews.sqlite]
 
 Trial i of every variant and condition uses seed S + i. docs/evaluation.md has the protocol.
 ``--backend ray`` runs each trial as a Ray task (docs/evaluation.md, "Running on a cluster"); the
-rows are the same on every backend. Ctrl-C writes the outputs of the trials that finished.
+rows are the same on every backend. Ctrl-C writes the outputs of the trials that finished; the
+same command with ``--resume`` keeps them and runs the rest (:mod:`tract_core.eval.resume`).
 ``--from-reviews`` recomputes Table I of an earlier run from the review page's verdicts
 (docs/review.md), falling back to the automated reviewer where no human reviewed, and writes
 ``table_reviewed.md`` beside it.
@@ -29,10 +30,12 @@ from tract_core.eval.protocol import (
     TEST_SEED,
     VALIDATION_SEED,
     EvalConfig,
+    TrialSpec,
     parse_friction,
     parse_variants,
     trial_specs,
 )
+from tract_core.eval.resume import finished_rows
 from tract_core.eval.runner import SweepInterrupted, check_checkpoints, discard_unfinished, run_trials
 from tract_core.world import parse_scene
 
@@ -66,6 +69,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-record", action="store_true", help="skip the per-trial .rrd recordings")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="--out holds an interrupted run of this command: keep its finished trials, run the rest",
+    )
+    parser.add_argument(
         "--from-reviews", type=Path, metavar="DIR", help="recompute Table I of DIR from the reviews"
     )
     parser.add_argument(
@@ -84,6 +92,11 @@ def _from_reviews(eval_dir: Path, db: Path) -> int:
     return 0
 
 
+def _in_spec_order(specs: list[TrialSpec], kept: dict[str, dict], new: list[dict]) -> list[dict]:
+    by_id = {**kept, **{row["trial_id"]: row for row in new}}
+    return [by_id[s.trial_id] for s in specs if s.trial_id in by_id]
+
+
 def run(args: argparse.Namespace) -> int:
     if args.from_reviews is not None:
         return _from_reviews(args.from_reviews, args.reviews)
@@ -99,19 +112,28 @@ def run(args: argparse.Namespace) -> int:
     root = args.checkpoints or default_checkpoint_root()
     check_checkpoints(root, variants)
     out: Path = args.out
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f"{out} exists and is not an empty directory")
-    out.mkdir(parents=True, exist_ok=True)
     config = replace(EvalConfig(), time_limit_s=args.time_limit, record=not args.no_record)
+    if args.resume:
+        kept = finished_rows(out, specs, config, root)
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f"{out} exists and is not an empty directory (--resume continues a run)")
+    else:
+        kept = {}
+    out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["tract", *sys.argv[1:]])
+    todo = [s for s in specs if s.trial_id not in kept]
+    if kept:
+        print(f"resuming: {len(kept)} of {len(specs)} trials finished earlier, {len(todo)} to run")
     try:
-        rows = run_trials(specs, config, root, out, where, progress=not args.no_progress)
+        new = run_trials(todo, config, root, out, where, progress=not args.no_progress)
     except SweepInterrupted as stop:
-        discard_unfinished(out, stop.rows)
-        if stop.rows:
-            write_outputs(stop.rows, out, config, command)
-        print(f"interrupted: wrote the outputs of the {len(stop.rows)} of {len(specs)} trials that finished")
+        done = _in_spec_order(specs, kept, stop.rows)
+        discard_unfinished(out, done)
+        if done:
+            write_outputs(done, out, config, command)
+        print(f"interrupted: wrote the outputs of the {len(done)} of {len(specs)} trials that finished")
         raise
+    rows = _in_spec_order(specs, kept, new)
     paths = write_outputs(rows, out, config, command)
     print(paths["table"].read_text())
     print(
