@@ -131,13 +131,14 @@ def test_killed_run_resumes_to_the_same_weights(runs, tiny_dataset, tiny_configs
     argv = train_argv(tiny_dataset, "tract", out, tiny_configs)
     real_save = pipeline.save_stage_state
 
-    def save_then_die(sdir, model, optimizer, step, done):
-        real_save(sdir, model, optimizer, step, done)
+    def save_then_die(sdir, model, optimizer, step, done, seconds):
+        real_save(sdir, model, optimizer, step, done, seconds)
         if sdir.name == "N2" and not done:
             raise KeyboardInterrupt  # killed right after N2's first mid-stage checkpoint
 
     monkeypatch.setattr(pipeline, "save_stage_state", save_then_die)
     assert run_cli(argv) == 130
+    killed_after = json.loads((out / "stages" / "N2" / "state.json").read_text())["seconds"]
     assert not (out / "model.safetensors").exists()
     monkeypatch.setattr(pipeline, "save_stage_state", real_save)
     assert run_cli(argv) == 0
@@ -146,6 +147,8 @@ def test_killed_run_resumes_to_the_same_weights(runs, tiny_dataset, tiny_configs
         np.testing.assert_array_equal(ref[k], got[k], err_msg=k)
     summary = json.loads((out / "stages" / "N2" / "summary.json").read_text())
     assert summary["resumed_at"] == 6
+    assert killed_after > 0 and summary["seconds_this_run"] > 0  # the stage's wall time spans both runs
+    assert summary["seconds"] == pytest.approx(killed_after + summary["seconds_this_run"])
     steps = [(r["stage"], r["step"]) for r in read_metrics(out)]
     assert steps == [(r["stage"], r["step"]) for r in read_metrics(runs["tract"])]  # no duplicates
     # a finished run is left alone

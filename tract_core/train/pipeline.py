@@ -159,6 +159,7 @@ def train_stage(
     optimizer = torch.optim.AdamW(params, lr=sched.lr, weight_decay=cfg.weight_decay)
     check_optimizer(optimizer, model, sched.name)
     start = 0 if meta is None else load_stage_state(sdir, model, optimizer)
+    before = 0.0 if meta is None else meta.get("seconds")  # None: saved before stages kept their time
     ctx.metrics.truncate(sched.name, start)
 
     objective: nn.Module = _Objective(model)
@@ -208,14 +209,17 @@ def train_stage(
             ctx.metrics.write({**record, **values})
             bar.set_postfix(total=f"{values['total']:.4f}")
         if (step + 1) % cfg.ckpt_every == 0 and step + 1 < sched.steps and ctx.dist.main:
-            save_stage_state(sdir, model, optimizer, step + 1, done=False)
+            so_far = None if before is None else before + time.perf_counter() - t0
+            save_stage_state(sdir, model, optimizer, step + 1, done=False, seconds=so_far)
     elapsed = time.perf_counter() - t0
+    total = None if before is None else before + elapsed
     check_replicas(model, ctx.dist)
     frames = done_here * sched.batch_size * sched.seq_len
     summary = {
         "steps": sched.steps,
         "resumed_at": start,
-        "seconds": elapsed,
+        "seconds": total,  # the stage's wall time over every run; None if an earlier run did not keep it
+        "seconds_this_run": elapsed,
         "samples_per_s": frames / elapsed if elapsed > 0 else None,
         "sequences_per_s": done_here * sched.batch_size / elapsed if elapsed > 0 else None,
         "device": str(ctx.dist.device),
@@ -225,7 +229,7 @@ def train_stage(
         summary["eval"] = _log_eval(model, data, cfg, index, ctx, step=sched.steps)
         sdir.mkdir(parents=True, exist_ok=True)
         (sdir / "summary.json").write_text(json.dumps(summary, indent=2))  # before "done" marks it final
-        save_stage_state(sdir, model, optimizer, sched.steps, done=True)
+        save_stage_state(sdir, model, optimizer, sched.steps, done=True, seconds=total)
     barrier(ctx.dist)
     return summary
 
@@ -249,7 +253,8 @@ def keep_nominal_stages(
             sdir = ctx.out / "stages" / name
             sdir.mkdir(parents=True, exist_ok=True)
             (sdir / "summary.json").write_text(json.dumps({**summaries[name], "kept_from": "--init-from"}))
-            save_stage_state(sdir, model, torch.optim.AdamW(params), summaries[name]["steps"], done=True)
+            steps, seconds = summaries[name]["steps"], summaries[name].get("seconds")
+            save_stage_state(sdir, model, torch.optim.AdamW(params), steps, done=True, seconds=seconds)
     barrier(ctx.dist)
     return kept
 

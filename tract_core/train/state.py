@@ -1,8 +1,9 @@
 """Resumable per-stage training state: weights and optimizer state in safetensors, the rest in JSON.
 
 ``DIR/<stage>/weights.safetensors`` (model), ``DIR/<stage>/optim.safetensors`` (every optimizer
-state tensor, keyed ``<param index>/<name>``) and ``DIR/<stage>/state.json`` (step, done flag,
-param groups and non-tensor optimizer state). Nothing is pickled, so loading never executes code.
+state tensor, keyed ``<param index>/<name>``) and ``DIR/<stage>/state.json`` (step, done flag, the
+stage's wall seconds so far, param groups and non-tensor optimizer state). Nothing is pickled, so
+loading never executes code.
 Each file is written to a temporary name and renamed, so a run killed mid-write keeps the previous
 state intact.
 """
@@ -25,8 +26,15 @@ def model_tensors(model: torch.nn.Module) -> dict[str, torch.Tensor]:
 
 
 def save_stage_state(
-    dir: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, step: int, done: bool
+    dir: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    step: int,
+    done: bool,
+    seconds: float | None,
 ) -> None:
+    """``seconds``: wall time the stage has trained so far, over every run that resumed it (None:
+    unknown, a run before the state kept it)."""
     dir.mkdir(parents=True, exist_ok=True)
     opt = optimizer.state_dict()
     tensors: dict[str, torch.Tensor] = {}
@@ -39,14 +47,20 @@ def save_stage_state(
                 scalars.setdefault(str(idx), {})[name] = value
     save_file(model_tensors(model), dir / f"{WEIGHTS}.tmp")
     save_file(tensors, dir / f"{OPTIM}.tmp")
-    meta = {"step": step, "done": done, "param_groups": opt["param_groups"], "scalars": scalars}
+    meta = {
+        "step": step,
+        "done": done,
+        "seconds": seconds,
+        "param_groups": opt["param_groups"],
+        "scalars": scalars,
+    }
     (dir / f"{STATE}.tmp").write_text(json.dumps(meta))
     for name in (WEIGHTS, OPTIM, STATE):
         os.replace(dir / f"{name}.tmp", dir / name)
 
 
 def read_stage_meta(dir: Path) -> dict | None:
-    """``state.json`` of a stage (step, done), or None when the stage never checkpointed."""
+    """``state.json`` of a stage (step, done, seconds), or None when the stage never checkpointed."""
     path = dir / STATE
     return json.loads(path.read_text()) if path.is_file() else None
 
