@@ -23,7 +23,7 @@ from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.contract import Route, allowed, errors, reply
@@ -41,6 +41,7 @@ Variant = StrEnum("Variant", {v: v for v in VARIANTS})  # the runtime's six, as 
 Friction = StrEnum("Friction", {f: f for f in FRICTIONS})
 Scene = StrEnum("Scene", {s: s for s in SCENES})
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")]
+Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]  # strict: a JSON true is not seed 1
 _RECORDING = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.rrd$")
 
 
@@ -53,13 +54,13 @@ class RunIn(_Strict):
     checkpoint: Name | None = Field(
         None, description="a name from GET /api/checkpoints (default: the variant's)"
     )
-    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seed: Seed = 0
     friction: Friction = Friction.nominal
     scene: Scene | None = Field(None, description="holder pose (default: the current run's)")
 
 
 class StartIn(RunIn):
-    paused: bool = Field(False, description="reset and wait at the first tick instead of running")
+    paused: StrictBool = Field(False, description="reset and wait at the first tick instead of running")
 
 
 class ResetIn(_Strict):
@@ -67,13 +68,13 @@ class ResetIn(_Strict):
 
     variant: Variant | None = None
     checkpoint: Name | None = None
-    seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    seed: Seed | None = None
     friction: Friction | None = None
     scene: Scene | None = None
 
 
 class StepIn(_Strict):
-    n: int = Field(1, ge=1, le=900, description="ticks to run, then stay paused")
+    n: StrictInt = Field(1, ge=1, le=900, description="ticks to run, then stay paused")
 
 
 class SpeedIn(_Strict):

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool  # strict: 1 or "y
 
 from app.contract import Route, errors
 from app.loops import FRICTIONS
-from app.server import RateIn
+from app.server import RateIn, Seed
 from app.teleop import DATASET_PATTERN, EpisodeRow, Teleop
 from app.teleop_input import MAX_STEP, MOVES, SHORTCUTS, Shortcut, move_delta
 from tract_core.errors import UsageError
@@ -44,7 +44,7 @@ class _Strict(BaseModel):
 
 
 class EpisodeIn(_Strict):
-    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seed: Seed = 0
     friction: Friction = "nominal"
 
 

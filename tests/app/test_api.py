@@ -66,6 +66,9 @@ def test_openapi_documents_every_endpoint(client):
         ("post", "/api/session/start", {"variant": "T9"}, 422, "variant"),
         ("post", "/api/session/start", {"seed": -1}, 422, "seed"),
         ("post", "/api/session/start", {"seed": "zero"}, 422, "seed"),
+        ("post", "/api/session/reset", {"seed": True}, 422, "seed"),  # not seed 1
+        ("post", "/api/session/start", {"paused": 1}, 422, "paused"),
+        ("post", "/api/session/step", {"n": True}, 422, "n"),
         ("post", "/api/session/start", {"friction": "icy"}, 422, "friction"),
         ("post", "/api/session/start", {"scene": "tilted"}, 422, "scene"),
         ("post", "/api/session/reset", {"scene": "tilted"}, 422, "scene"),

@@ -401,7 +401,7 @@ def test_teleop_api(rig, tmp_path):
         assert c.get("/api/teleop").json() is None
         assert "/api/teleop/record" in c.get("/openapi.json").json()["paths"]
         assert c.post("/api/session/reset", json={"scene": "randomized"}).json()["scene"] == "randomized"
-        for body in ({"seed": -1}, {"friction": "icy"}, {"speed": "max"}):
+        for body in ({"seed": -1}, {"seed": True}, {"friction": "icy"}, {"speed": "max"}):
             assert c.post("/api/teleop/record", json=body).status_code == 422
         st = c.post("/api/teleop/record", json={"seed": 4}).json()
         assert (st["active"], st["recording"], st["seed"]) == (True, "recording", 4)
