@@ -23,7 +23,7 @@ from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.contract import Route, allowed, errors, reply
@@ -41,7 +41,20 @@ Variant = StrEnum("Variant", {v: v for v in VARIANTS})  # the runtime's six, as 
 Friction = StrEnum("Friction", {f: f for f in FRICTIONS})
 Scene = StrEnum("Scene", {s: s for s in SCENES})
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")]
-Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]  # strict: a JSON true is not seed 1
+
+
+def _json_integer(value: object) -> object:
+    """JSON Schema's integer: 3 and 3.0 are one, true and "3" are none (pydantic's lax int takes both)."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+def json_int(ge: int, le: int) -> type[int]:
+    """An integer field in [ge, le]; the bounds sit on the int itself so that OpenAPI shows them."""
+    return Annotated[StrictInt, Field(ge=ge, le=le), BeforeValidator(_json_integer)]  # type: ignore[return-value]
+
+
+Seed = json_int(0, 2**31 - 1)
+Ticks = json_int(1, 900)
 _RECORDING = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}\.rrd$")
 
 
@@ -74,7 +87,7 @@ class ResetIn(_Strict):
 
 
 class StepIn(_Strict):
-    n: StrictInt = Field(1, ge=1, le=900, description="ticks to run, then stay paused")
+    n: Ticks = Field(1, description="ticks to run, then stay paused")
 
 
 class SpeedIn(_Strict):

@@ -19,7 +19,7 @@ from standin_loop import stand_in_factory
 from test_review_data import serve
 
 from app.loops import Catalog, control_loop_factory
-from app.server import create_app
+from app.server import ResetIn, StepIn, create_app
 from app.session import Session, SessionConfig
 
 
@@ -87,6 +87,14 @@ def test_bad_input_gets_a_clear_4xx(client, method, path, body, status, words):
     r = client.request(method.upper(), path, json=body)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
+
+
+def test_integers_are_json_schema_integers():
+    """3.0 is the integer 3 in JSON Schema and so here; true and "3" are not integers."""
+    assert ResetIn.model_validate({"seed": 3.0}).seed == 3 and StepIn.model_validate({"n": 2.0}).n == 2
+    for bad in (True, "3", 3.5, float("inf")):
+        with pytest.raises(ValueError):
+            ResetIn.model_validate({"seed": bad})
 
 
 def test_no_result_yet_is_null_not_an_error(client):
