@@ -70,6 +70,7 @@ TRIAL_SCHEMA: dict[str, pl.DataType] = {
     "checkpoint": pl.String,
 }
 TRIALS = "trials.parquet"
+PROTOCOL = "protocol.json"
 
 
 def trials_frame(rows: list[dict]) -> pl.DataFrame:
@@ -111,5 +112,5 @@ def write_outputs(rows: list[dict], out_dir: Path, config: EvalConfig, command: 
         {"benchmark": BENCHMARK, "revision": PROTOCOL_REVISION, "command": command, "config": asdict(config)},
         indent=2,
     )
-    write_atomically(out_dir / "protocol.json", lambda tmp: tmp.write_text(protocol))
+    write_atomically(out_dir / PROTOCOL, lambda tmp: tmp.write_text(protocol))
     return {"trials": out_dir / TRIALS, **write_tables(trials, out_dir)}

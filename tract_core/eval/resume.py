@@ -19,11 +19,9 @@ import polars as pl
 
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import checkpoint_dir
-from tract_core.eval.outputs import TRIALS
+from tract_core.eval.outputs import PROTOCOL, TRIALS
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.world import BENCHMARK, PROTOCOL_REVISION
-
-PROTOCOL = "protocol.json"
 
 
 def finished_rows(out_dir: Path, specs: list[TrialSpec], config: EvalConfig, root: Path) -> dict[str, dict]:
