@@ -14,18 +14,29 @@ is all a caller can act on. FastAPI's array also echoes the input, which need no
 from __future__ import annotations
 
 from collections.abc import Callable, Coroutine
-from typing import Any
+from typing import Annotated, Any
 
 from fastapi import Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, BeforeValidator, Field, StrictInt
 from starlette.applications import Starlette
 from starlette.routing import Match
 from starlette.types import Scope
 
 from app.limits import MAX_BODY
+
+
+def _json_integer(value: object) -> object:
+    """JSON Schema's integer: 3 and 3.0 are one, true and "3" are none (pydantic's lax int takes both)."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+def json_int(ge: int, le: int) -> type[int]:
+    """An integer field in [ge, le]; the bounds sit on the int itself so that OpenAPI shows them."""
+    return Annotated[StrictInt, Field(ge=ge, le=le), BeforeValidator(_json_integer)]  # type: ignore[return-value]
+
 
 METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
 # what each status means in this API; a route lists the ones it can answer with

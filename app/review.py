@@ -28,7 +28,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.contract import Route, errors
+from app.contract import Route, errors, json_int
 from app.rerun_viewer import RerunViewer
 from app.review_catalog import UNREADABLE, Catalog, LiveRecording, Run, Trial, unreadable_reason
 from app.review_frames import FrameCache, View
@@ -121,8 +121,8 @@ class TrialDetailOut(TrialOut):
 
 class AnnotationIn(Verdict):
     reviewer: ReviewerId
-    base_version: int | None = Field(
-        None, ge=1, le=1_000_000, description="the version this edit replaces; null for a first annotation"
+    base_version: json_int(1, 1_000_000) | None = Field(
+        None, description="the version this edit replaces; null for a first annotation"
     )
 
 

@@ -23,10 +23,10 @@ from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, StrictInt
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.contract import Route, allowed, errors, reply
+from app.contract import Route, allowed, errors, json_int, reply
 from app.limits import BodyLimit
 from app.loops import ARCH_FOR_VARIANT, FRICTIONS, VARIANTS, Catalog
 from app.paths import inside
@@ -41,16 +41,6 @@ Variant = StrEnum("Variant", {v: v for v in VARIANTS})  # the runtime's six, as 
 Friction = StrEnum("Friction", {f: f for f in FRICTIONS})
 Scene = StrEnum("Scene", {s: s for s in SCENES})
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")]
-
-
-def _json_integer(value: object) -> object:
-    """JSON Schema's integer: 3 and 3.0 are one, true and "3" are none (pydantic's lax int takes both)."""
-    return int(value) if isinstance(value, float) and value.is_integer() else value
-
-
-def json_int(ge: int, le: int) -> type[int]:
-    """An integer field in [ge, le]; the bounds sit on the int itself so that OpenAPI shows them."""
-    return Annotated[StrictInt, Field(ge=ge, le=le), BeforeValidator(_json_integer)]  # type: ignore[return-value]
 
 
 Seed = json_int(0, 2**31 - 1)

@@ -217,6 +217,7 @@ def test_bad_view_and_tick(client):
         (json.dumps(CLEAN | {"reviewer": "ana", "stall": "yes"}), "valid boolean"),
         (json.dumps(CLEAN | {"reviewer": "ana", "admin": True}), "Extra inputs"),
         (json.dumps(CLEAN | {"reviewer": "ana", "base_version": 0}), "greater than or equal to 1"),
+        (json.dumps(CLEAN | {"reviewer": "ana", "base_version": True}), "valid integer"),  # not version 1
         (
             '{"reviewer": "ana", "ambiguity": true, "category": "other", "start_s": 1, "end_s": NaN}',
             "end_s: Input should be a finite",
