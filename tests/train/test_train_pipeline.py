@@ -1,6 +1,7 @@
 import json
 import shutil
 from itertools import pairwise
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -36,6 +37,32 @@ def _weights(out):
 @pytest.mark.parametrize("arch", ["act", "act_phase", "flat", "tract"])
 def test_every_loss_term_decreases(runs, arch):
     assert_every_term_decreases(read_metrics(runs[arch]), arch)
+
+
+def test_train_records_carry_the_step_clock(runs):
+    records = read_metrics(runs["tract"])
+    logs = [r for r in records if r["split"] == "train"]
+    assert logs and all(0 <= r["data_s"] <= r["step_s"] and r["cpu_s"] >= 0 <= r["steal"] <= 1 for r in logs)
+    assert not any({"step_s", "data_s", "cpu_s", "steal"} & set(r) for r in records if r["split"] == "eval")
+
+
+def test_step_clock_averages_over_the_steps_since_the_last_lap(monkeypatch):
+    now = {"wall": 100.0, "cpu": 10.0, "steal": 5.0, "idle": 50.0}
+    monkeypatch.setattr(pipeline.time, "perf_counter", lambda: now["wall"])
+    monkeypatch.setattr(pipeline.time, "process_time", lambda: now["cpu"])
+
+    def host():
+        return SimpleNamespace(
+            _asdict=lambda: {"user": 40.0, "idle": now["idle"], "steal": now["steal"], "guest": 7.0}
+        )
+
+    monkeypatch.setattr(pipeline.psutil, "cpu_times", host)
+    clock = pipeline.StepClock()
+    now.update(wall=106.0, cpu=22.0, steal=8.0, idle=59.0)
+    clock.data_seconds = 1.5
+    assert clock.lap(3) == {"step_s": 2.0, "data_s": 0.5, "cpu_s": 4.0, "steal": 0.25}
+    now.update(wall=107.0, cpu=23.0, idle=61.0)
+    assert clock.lap(4) == {"step_s": 1.0, "data_s": 0.0, "cpu_s": 1.0, "steal": 0.0}
 
 
 def test_outputs_and_fitted_parameters(runs, tiny_dataset):

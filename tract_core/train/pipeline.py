@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import psutil
 import torch
 from torch import Tensor, nn
 from torch.nn.parallel import DistributedDataParallel
@@ -65,6 +66,36 @@ class MetricsLog:
 
 def _after(record: dict, stage: str, step: int) -> bool:
     return record.get("stage") == stage and record.get("step", 0) > step
+
+
+class StepClock:
+    """Per-step timing between two log lines: ``step_s`` wall, ``data_s`` wall spent assembling the
+    batch (windows, device copy, shift), ``cpu_s`` process CPU time over every thread, and ``steal``,
+    the share of the machine's CPU time its hypervisor gave to other guests (vmstat's ``st`` / 100).
+
+    ``cpu_s / step_s`` near the thread count means the process computed the whole step; well below
+    it, it waited for another job. Whether stolen time also counts in ``cpu_s`` depends on the
+    kernel's accounting (on the 2-core VM it partly does), so a shared host shows in ``steal``.
+    """
+
+    def __init__(self) -> None:
+        self.steps, self.data_seconds = 0, 0.0
+        self.wall, self.cpu, self.host = time.perf_counter(), time.process_time(), _host_cpu()
+
+    def lap(self, steps_done: int) -> dict[str, float]:
+        wall, cpu, host = time.perf_counter(), time.process_time(), _host_cpu()
+        n, total = max(1, steps_done - self.steps), host[1] - self.host[1]
+        out = {"step_s": (wall - self.wall) / n, "data_s": self.data_seconds / n}
+        out["cpu_s"] = (cpu - self.cpu) / n
+        out["steal"] = (host[0] - self.host[0]) / total if total > 0 else 0.0
+        self.steps, self.data_seconds, self.wall, self.cpu, self.host = steps_done, 0.0, wall, cpu, host
+        return out
+
+
+def _host_cpu() -> tuple[float, float]:
+    """(stolen, total) CPU seconds of the whole machine since boot; stolen is 0 where the OS has no steal."""
+    times = psutil.cpu_times()._asdict()
+    return times.get("steal", 0.0), sum(v for k, v in times.items() if not k.startswith("guest"))
 
 
 @dataclass
@@ -179,16 +210,19 @@ def train_stage(
         disable=not (ctx.progress and ctx.dist.main),
     )
     t0, done_here = time.perf_counter(), 0
+    clock = StepClock()
     evidence = model.cfg.rework_evidence
     for step in bar:
         lr = cfg.lr(sched.name, step)
         for g in optimizer.param_groups:
             g["lr"] = lr
         spec = StageSpec.preset(sched.name, cfg.arch, cfg.gate_mix(sched.name, step), evidence)
+        t_data = time.perf_counter()
         idx, lags = batches.draw(step, cfg.window.lag_max)
         batch = _to_device(data.batch(anchors[idx], sched.seq_len, lags), ctx.dist.device)
         torch.manual_seed(_seed(cfg.seed, index, step, ctx.dist.rank, 0))
         batch["images"] = random_shift(batch["images"], cfg.shift_pixels)
+        clock.data_seconds += time.perf_counter() - t_data
         terms = objective(batch, spec)
         optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
@@ -198,6 +232,7 @@ def train_stage(
         if (step + 1) % cfg.log_every == 0 or step + 1 == sched.steps:
             values = {k: float(v.detach()) for k, v in terms.items()}
             values["grad_norm"] = float(grad_norm)
+            values.update(clock.lap(done_here))
             values = mean_over_ranks(values, ctx.dist)
             record = {
                 "stage": sched.name,
