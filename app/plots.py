@@ -61,7 +61,6 @@ class PlotPanel:
         self._epoch: int | None = None
         self._dirty = False
         self._due = Throttle(self.config.hz)
-        self.refreshes = 0
         x = np.zeros(1)
         nan = np.full(1, np.nan)
         fixed = {"x": uplot.Scale(time=False, auto=True)}
@@ -174,7 +173,6 @@ class PlotPanel:
         )
         self.integrator.data = (t, _col(recent, "s"), _col(recent, "rho"), _col(recent, "e_tilde"))
         self.wipe.data = (_col(ordered, "t"), _col(ordered, "wipe"))
-        self.refreshes += 1
         return True
 
     def _ordered(self) -> np.ndarray:

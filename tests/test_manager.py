@@ -93,7 +93,6 @@ def test_manager_never_leaves_the_graph_and_matches_the_rule(cfg, seed):
             assert d.phase in G.legal(prev) and d.legal
             assert d.transition == (d.phase != prev)
             assert d.transition_seq == manager.transition_seq == q_prev + int(d.transition)
-            assert d.clear_lineage == d.fresh_chunk == d.transition
             assert d.rework == (d.transition and G.is_rework(prev, d.phase))
             assert valid or not d.transition
             phases.append(d.phase)
@@ -153,7 +152,7 @@ def test_p4_to_p2_only_through_the_rework_edge():
     m.reset(initial=P4)
     out = run(m, [(P2, 0.0, 0.9, True)] * 2)
     assert out[-1].phase == P2 and out[-1].rework and out[-1].event == "rework"
-    assert out[-1].transition_seq == 1 and out[-1].clear_lineage
+    assert out[-1].transition_seq == 1 and out[-1].transition
     # A raw P2 proposal alone does nothing: c̃ is diagnostic.
     m.reset(initial=P4)
     assert all(d.phase == P4 for d in run(m, [(P2, 0.0, 0.0, True)] * 20))

@@ -73,14 +73,6 @@ class ManagerDecision:
     rework_count: int  # consecutive valid ticks of rework evidence
     event: str | None  # "advance", "rework", "raw_switch", "conflict", "invalid_tick" or None
 
-    @property
-    def clear_lineage(self) -> bool:
-        return self.transition
-
-    @property
-    def fresh_chunk(self) -> bool:
-        return self.transition
-
 
 class PhaseManager:
     """Stateful M of Eq. (5); call :meth:`reset` at every episode start."""

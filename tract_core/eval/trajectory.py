@@ -40,11 +40,6 @@ class Trajectory:
             return 30.0
         return float((len(self) - 1) / (self.time_s[-1] - self.time_s[0]))
 
-    @property
-    def valid_command(self) -> np.ndarray:
-        """bool[N]: a finite 7-D command was sent this tick."""
-        return np.all(np.isfinite(self.command), axis=1)
-
     @classmethod
     def from_records(cls, records: Sequence[TickRecord]) -> Trajectory:
         def vec(x: np.ndarray | None, n: int) -> np.ndarray:
