@@ -36,6 +36,7 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
     "holder": ("tract_core.bench", "bench_holder", "lead-in check: release 2 cm off, seated? (docs/task.md)"),
     "visibility": ("tract_core.bench", "bench_visibility", "residual-dirt pixels per view (docs/task.md)"),
     "friction": ("tract_core.bench", "bench_friction", "physics-only friction precondition table"),
+    "contact": ("tract_core.bench", "bench_contact", "closed-loop lead against the dead band under the pad"),
 }
 
 
@@ -50,6 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="seeds SEED..SEED+N-1 (world checks)")
     parser.add_argument("--workers", type=int, default=1, help="processes (world checks)")
     parser.add_argument("--minutes", type=float, default=8.0, help="duration (soak)")
+    parser.add_argument("--variant", default="TR", help="shipped variant, e.g. TR or TF (contact)")
     parser.add_argument(
         "--baseline",
         type=Path,
@@ -149,3 +151,12 @@ def bench_friction(args: argparse.Namespace) -> dict:
     from tract_core.sim.checks import precondition_table
 
     return precondition_table(_seeds(args, 20), workers=args.workers)
+
+
+def bench_contact(args: argparse.Namespace) -> dict:
+    """A shipped variant's wiping ticks over 6 seeds: μ under the pad, dead band, lead, stuck runs."""
+    from tract_core.eval.checkpoints import checkpoint_dir
+    from tract_core.eval.contact import contact_table
+
+    checkpoint_dir(".", args.variant)  # an unknown variant fails here, before any process starts
+    return contact_table(args.variant, _seeds(args, 6), args.friction, workers=args.workers)

@@ -14,7 +14,8 @@ one ``.rrd`` file with a default blueprint. Every tick is stamped on two timelin
   (Eq. 6; BarChart would cost ~20x and cannot be read back), ``route/k_t``;
 - ``integrator/s``, ``integrator/rho``, ``integrator/e_tilde``, ``integrator/R`` (Eqs. 10-11);
 - ``command/policy`` (ensemble output), ``command/sent`` (after the integrator), 7-D each;
-- ``wipe/completion``, ``contact/force``;
+- ``wipe/completion``, ``contact/force``, ``friction/pad_mu`` (the sliding μ under the pad:
+  privileged, where the invisible sticky spots are);
 - ``events/<category>``: text for transitions, lineage resets, integrator resets, clamps, the
   loop's own events (stalls, env resets), run-level events (start, divergence, end) and
   ``events/verdict``, the evaluation's judgement of a run that ended (:mod:`tract_core.eval.judge`).
@@ -84,9 +85,10 @@ def default_blueprint(config: RecorderConfig) -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="/integrator", name="s, ρ, ẽ, R"),
                 rrb.TimeSeriesView(origin="/manager", name="p_adv, e_rw"),
-                # one axis per quantity: completion is 0-1, the pad force 0-20 N
+                # one axis per quantity: completion is 0-1, the pad force 0-30 N, μ 0.3-1.2
                 rrb.TimeSeriesView(origin="/wipe", name="wipe completion (0-1)"),
                 rrb.TimeSeriesView(origin="/contact", name="contact force [N]"),
+                rrb.TimeSeriesView(origin="/friction", name="sliding μ under the pad"),
                 rrb.TextLogView(origin="/events", name="events"),
             ),
             column_shares=[1, 2, 2],
@@ -220,6 +222,7 @@ class RunRecorder:
             "command/policy": rec.policy_action,
             "command/sent": rec.command,
             "contact/force": rec.contact_force,
+            "friction/pad_mu": rec.pad_mu,
             "wipe/completion": None if rec.dirt_remaining is None else 1.0 - rec.dirt_remaining,
         }
 

@@ -216,6 +216,7 @@ class ControlLoop:
         rec.oracle_phase = info.get("oracle_phase")
         rec.dirt_remaining = info.get("dirt_remaining")
         rec.contact_force = info.get("contact_force")
+        rec.pad_mu = info.get("pad_mu")
         rec.grasped = info.get("grasped")
         self._applied = not info.get("diverged", False)
         self._ack = Ack(

@@ -60,6 +60,7 @@ class TickRecord:
     oracle_phase: int | None = None
     dirt_remaining: float | None = None
     contact_force: float | None = None
+    pad_mu: float | None = None  # sliding μ under the pad, normal-force weighted (None: no contact)
     grasped: bool | None = None
     clamps: dict[str, bool] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
@@ -88,4 +89,5 @@ class TickRecord:
             "oracle_phase": f(self.oracle_phase),
             "dirt_remaining": f(self.dirt_remaining),
             "contact_force": f(self.contact_force),
+            "pad_mu": f(self.pad_mu),
         }

@@ -97,6 +97,7 @@ function renderTick(t) {
     ["s_t · ρ_t · ẽ_t", `${fmt(s.s)} · ${fmt(s.rho)} · ${fmt(s.e_tilde)}`],
     ["wiped", s.dirt_remaining === null ? "–" : `${(100 * (1 - s.dirt_remaining)).toFixed(1)} %`],
     ["contact force", `${fmt(s.contact_force, 1)} N`],
+    ["μ under the pad", fmt(s.pad_mu, 2)],
     ["q_t · epoch", `${t.transition_seq} · ${t.epoch}`],
   ];
   while (body.rows.length < rows.length) body.insertRow().append(document.createElement("td"), document.createElement("td"));

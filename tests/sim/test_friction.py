@@ -102,3 +102,28 @@ def test_a_push_gets_the_pad_over_a_sticky_spot(pressed_env, mu):
     assert c.lead[0] < mu * fn / K and abs(led) < 1.5e-3
     pushed, _ = _drag(pressed_env, _board(mu), c.lead[0] + c.push_max)
     assert pushed > 0.01 and pushed == pytest.approx(c.lead[0] + c.push_max - mu * fn / K, abs=4e-3)
+
+
+def test_pad_mu_reads_the_surface_under_the_pad(pressed_env):
+    """``info["pad_mu"]`` is Σ μ_i N_i / Σ N_i over the pad's contacts: the board's μ on the bare
+    board, between the board's and the spot's on a sticky spot, None once the pad is lifted."""
+    env, z, info = pressed_env(_board(0.3))
+    assert info["pad_mu"] == pytest.approx(0.3, abs=1e-9)
+    for _ in range(30):
+        _, _, _, _, info = env.step(np.r_[0.55, 0.10, z + 0.05, 0.0, 0.0, 0.0, 1.0])
+    assert info["contact_force"] == 0.0 and info["pad_mu"] is None
+
+
+@pytest.mark.parametrize("half", [0.02, 0.04])
+def test_a_sticky_spot_carries_about_half_the_pad_load_whatever_its_size(pressed_env, half):
+    """The pad (10 x 7 cm) is larger than every spot (4-8 cm), so it touches the board and the spot at
+    once. MuJoCo gives each of the two flush geoms its own contact points at equal depth, so the spot
+    carries about half the normal force whether it covers 23 % or 91 % of the pad: μ under the pad
+    is near the mean of the two, not area-weighted (docs/task.md, "Friction model")."""
+    spot = {
+        "condition": "test",
+        "board_mu": 0.45,
+        "patches": [{"center": [0.0, 0.0], "half": half, "mu": 1.0}],
+    }
+    _, _, info = pressed_env(spot)
+    assert info["pad_mu"] == pytest.approx((0.45 + 1.0) / 2, abs=0.05)

@@ -34,15 +34,18 @@ from tract_core.sim.env import EnvConfig, WipeEnv
 from tract_core.sim.expert import ExpertConfig, ScriptedExpert, run_expert_episode
 from tract_core.task_graph import Phase
 
+STUCK_SPEED = 0.01  # [m/s] a pad slower than this while its attractor moves faster is stuck
 
-def _map(job: Callable, items: list, workers: int, desc: str) -> list:
+
+def map_seeds(job: Callable, items: list, workers: int, desc: str) -> list:
+    """``job`` over ``items``, in order, in ``workers`` spawned processes, with a progress bar."""
     if workers <= 1:
         return [job(i) for i in tqdm(items, desc=desc, unit="ep")]
     with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
         return list(tqdm(pool.imap(job, items), total=len(items), desc=desc, unit="ep"))
 
 
-def _spread(values: Iterable[float], digits: int = 2) -> list[float]:
+def spread(values: Iterable[float], digits: int = 2) -> list[float]:
     """[median, min, max]."""
     v = list(values)
     return [round(statistics.median(v), digits), round(min(v), digits), round(max(v), digits)] if v else []
@@ -58,7 +61,7 @@ def _expert_row(job: tuple[int, str, str]) -> dict:
 def expert_table(seeds: list[int], frictions: list[str], scenes: list[str], workers: int = 1) -> dict:
     """Success, wipe completion, P4 -> P2 re-wipes and length per (friction, scene)."""
     jobs = [(s, f, sc) for f in frictions for sc in scenes for s in seeds]
-    rows = _map(_expert_row, jobs, workers, "expert")
+    rows = map_seeds(_expert_row, jobs, workers, "expert")
     out = {}
     for f in frictions:
         for sc in scenes:
@@ -66,11 +69,11 @@ def expert_table(seeds: list[int], frictions: list[str], scenes: list[str], work
             out[f"{f}/{sc}"] = {
                 "n": len(g),
                 "success": sum(r["success"] for r in g),
-                "wipe_completion": _spread(r["wipe_completion"] for r in g),
+                "wipe_completion": spread(r["wipe_completion"] for r in g),
                 "seeds_with_rework": sum(r["reworks"] > 0 for r in g),
                 "reworks": sum(r["reworks"] for r in g),
-                "ticks": _spread((r["n_ticks"] for r in g), 0),
-                "push_max_m": _spread((r["push_max"] for r in g), 4),
+                "ticks": spread((r["n_ticks"] for r in g), 0),
+                "push_max_m": spread((r["push_max"] for r in g), 4),
                 "failed_seeds": [r["seed"] for r in g if not r["success"]],
             }
     return {"seeds": [seeds[0], seeds[-1]], "table": out}
@@ -85,13 +88,13 @@ def _holder_row(seed: int, offset: float) -> dict:
 
 def holder_check(seeds: list[int], offset: float = 0.02, workers: int = 1) -> dict:
     """The expert releases the tool ``offset`` off its slot in a random direction (seeded)."""
-    rows = _map(partial(_holder_row, offset=offset), seeds, workers, "holder")
+    rows = map_seeds(partial(_holder_row, offset=offset), seeds, workers, "holder")
     return {
         "offset_m": offset,
         "seated": sum(r["seated"] for r in rows),
         "n": len(rows),
-        "final_xy_error_mm": _spread((1000 * r["xy"] for r in rows), 1),
-        "final_height_error_mm": _spread((1000 * r["z"] for r in rows), 1),
+        "final_xy_error_mm": spread((1000 * r["xy"] for r in rows), 1),
+        "final_height_error_mm": spread((1000 * r["z"] for r in rows), 1),
         "not_seated": [r["seed"] for r in rows if not r["seated"]],
     }
 
@@ -157,13 +160,13 @@ def visibility_table(
     """Per view and residual fraction: pixels whose RGB changes by > ``threshold`` when the residue
     is erased, at the expert's first inspection pose, and what the expert's ink reading saw."""
     job = partial(_visibility_row, fractions=fractions, image_size=image_size, threshold=threshold)
-    rows = _map(job, seeds, workers, "visibility")
+    rows = map_seeds(job, seeds, workers, "visibility")
     table = {}
     for frac in fractions:
         per = [r[str(frac)] for r in rows]
         table[f"{round(100 * frac)}%"] = {
-            **{n: _spread((p["pixels"][n] for p in per), 0) for n in per[0]["pixels"]},
-            "overhead_ink_cm2": _spread((p["ink_cm2"] for p in per), 2),
+            **{n: spread((p["pixels"][n] for p in per), 0) for n in per[0]["pixels"]},
+            "overhead_ink_cm2": spread((p["ink_cm2"] for p in per), 2),
         }
     return {"image_size": image_size, "threshold": threshold, "seeds": [seeds[0], seeds[-1]], "table": table}
 
@@ -224,7 +227,7 @@ def _replay(job: tuple[dict, str, str], integrator: dict, horizon: int = 30) -> 
                 if pad_prev is not None:
                     dp, da = float(np.linalg.norm(pad - pad_prev)), float(np.linalg.norm(att - att_prev))
                     pad_path, att_path = pad_path + dp, att_path + da
-                    held = (dp * env.config.tick_hz < 0.01) and (da * env.config.tick_hz > 0.01)
+                    held = (dp * env.config.tick_hz < STUCK_SPEED) and (da * env.config.tick_hz > STUCK_SPEED)
                     stuck, run = stuck + held, (run + 1) * held
                     longest = max(longest, run)
                 pad_prev, att_prev = pad, att
@@ -252,7 +255,7 @@ def precondition_table(
     trainer fits it after the freeze; ``constant_lead`` adds that g_p along the commanded motion in
     every P3 tick, i.e. the integrator's full correction applied blindly.
     """
-    demos = _map(_demo, seeds, workers, "demos")
+    demos = map_seeds(_demo, seeds, workers, "demos")
     fit = fit_integrator_params(
         np.concatenate([d["action"] for d in demos]),
         np.concatenate([d["state"] for d in demos]),
@@ -261,17 +264,17 @@ def precondition_table(
     )
     integrator = fit.config.to_dict()
     jobs = [(d, f, m) for f in frictions for m in MODES for d in demos]
-    rows = _map(partial(_replay, integrator=integrator), jobs, workers, "replays")
+    rows = map_seeds(partial(_replay, integrator=integrator), jobs, workers, "replays")
     table = {}
     for f in frictions:
         for m in MODES:
             g = [r for r, (_, jf, jm) in zip(rows, jobs, strict=True) if (jf, jm) == (f, m)]
             table[f"{f}/{m}"] = {
-                "pad_over_attractor_path": _spread((r["ratio"] for r in g), 3),
-                "stuck_s": _spread((r["stuck_s"] for r in g), 2),
-                "dirt_left_pct": _spread((100 * r["dirt_left"] for r in g), 1),
+                "pad_over_attractor_path": spread((r["ratio"] for r in g), 3),
+                "stuck_s": spread((r["stuck_s"] for r in g), 2),
+                "dirt_left_pct": spread((100 * r["dirt_left"] for r in g), 1),
                 "stalled": sum(r["stalled"] for r in g),
-                "s_max": _spread((r["s_max"] for r in g), 2),
+                "s_max": spread((r["s_max"] for r in g), 2),
             }
     p3 = integrator["phases"][Phase.P3]
     return {

@@ -106,6 +106,7 @@ class WipeEnv(gym.Env):
         self._frames: dict[str, np.ndarray] = {}
         self.camera_frames: list[tuple[float, dict[str, np.ndarray]]] = []  # this tick's (t [s], frames)
         self._ext_force = np.zeros(3)
+        self._pad_mu: float | None = None
         self.tick = 0
         self.friction: dict = {}
         self.scene_condition = "fixed"
@@ -293,10 +294,12 @@ class WipeEnv(gym.Env):
             _set_weld_relpose(m, d, ids)
             d.eq_active[ids.weld] = 1
 
-    def _contacts(self) -> tuple[float, np.ndarray]:
-        """Pad normal force on the board/patches [N], and the external contact force on the robot (world)."""
+    def _contacts(self) -> tuple[float, float | None, np.ndarray]:
+        """Pad normal force on the board/patches [N]; the sliding μ under the pad, Σ μ_i N_i / Σ N_i
+        over those contacts (None without contact: a pad straddling a sticky spot gets a value
+        between the spot's and the board's); and the external contact force on the robot (world)."""
         m, d, ids = self.model, self.data, self.ids
-        pad_fn = 0.0
+        pad_fn = pad_mu_fn = 0.0
         ext = np.zeros(3)
         f6 = np.zeros(6)
         board = {ids.board_geom, *ids.patch_geoms.tolist()}
@@ -311,7 +314,8 @@ class WipeEnv(gym.Env):
             ext += f_world if in2 else -f_world
             if ids.pad_geom in (g1, g2) and (g1 in board or g2 in board):
                 pad_fn += f6[0]
-        return pad_fn, ext
+                pad_mu_fn += con.friction[0] * f6[0]
+        return pad_fn, (pad_mu_fn / pad_fn if pad_fn > 0 else None), ext
 
     def _on_robot_or_tool(self, g: int) -> bool:
         """Robot geoms, plus the tool's while it is welded to the hand (then it is part of the robot)."""
@@ -322,7 +326,7 @@ class WipeEnv(gym.Env):
 
     def _facts(self) -> SimFacts:
         d, ids, sc = self.data, self.ids, self.config.scene
-        pad_fn, self._ext_force = self._contacts()
+        pad_fn, self._pad_mu, self._ext_force = self._contacts()
         g = ids.pad_geom
         R = d.geom_xmat[g].reshape(3, 3)
         px, py, pz = sc.pad_half
@@ -375,6 +379,7 @@ class WipeEnv(gym.Env):
             "oracle_phase": int(self.oracle.phase),
             "dirt_remaining": self.dirt.remaining,
             "contact_force": facts.pad_force,
+            "pad_mu": self._pad_mu,
             "grasped": facts.grasped,
             "clamps": clamps,
             "friction": self.friction,

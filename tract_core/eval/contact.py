@@ -1,0 +1,129 @@
+"""Closed-loop contact table: a policy's commanded lead against the dead band under the pad.
+
+Under compliant control the pressed pad slides only once the attractor leads it by more than the
+dead band μ F_n / K (docs/task.md, "Friction model"). Over a policy's wiping ticks (oracle P3, pad
+normal force ≥ ``MIN_FORCE``) this reads, from the per-tick record alone:
+
+- μ under the pad, ``TickRecord.pad_mu``: normal-force weighted over the pad's contacts, so a
+  10 × 7 cm pad straddling a 4-8 cm sticky spot reads between the spot's μ and the board's;
+- the dead band μ F_n / K, with K the controller's translational stiffness;
+- the lead, the horizontal distance from the TCP to its attractor;
+- stuck runs: the TCP (the pad is welded to the hand) slower than ``STUCK_SPEED`` while the
+  attractor moves faster, for ≥ ``MIN_STUCK_S``, and how far the lead grew before the pad moved.
+
+A tick is "on a spot" when μ under the pad exceeds the board's by more than ``SPOT_MARGIN``.
+``tract bench contact`` prints :func:`contact_table`.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from tract_core.sim.checks import STUCK_SPEED, map_seeds, spread
+from tract_core.task_graph import Phase
+from tract_core.telemetry import TickRecord
+
+MIN_FORCE = 2.0  # [N] pad pressing: the oracle's P2 -> P3 contact is 3 N
+MIN_STUCK_S = 0.1  # [s] three ticks at 30 Hz
+SPOT_MARGIN = 0.02  # μ above the board's: the pad touches a sticky spot
+
+
+def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick_hz: float) -> dict:
+    """One trial's wiping ticks: time on and off spots, μ, dead band, lead, and its stuck runs."""
+    wipe = [r for r in records if r.oracle_phase == Phase.P3 and (r.contact_force or 0.0) >= MIN_FORCE]
+    if len(wipe) < 2:
+        return {"wiping_s": len(wipe) / tick_hz, "on_spot": {}, "off_spot": {}, "stuck_runs": []}
+    tick = np.array([r.tick for r in wipe])
+    ee = np.array([r.ee_pose[:2] for r in wipe])
+    att = np.array([r.attractor_pose[:2] for r in wipe])
+    mu = np.array([r.pad_mu for r in wipe], dtype=float)
+    band = mu * np.array([r.contact_force for r in wipe]) / k_pos
+    lead = np.linalg.norm(att - ee, axis=1)
+    # speeds over consecutive ticks only: a gap in the wiping ticks is a lift-off, not a move
+    step = np.r_[False, np.diff(tick) == 1]
+    v_ee = np.r_[0.0, np.linalg.norm(np.diff(ee, axis=0), axis=1)] * tick_hz
+    v_att = np.r_[0.0, np.linalg.norm(np.diff(att, axis=0), axis=1)] * tick_hz
+    stuck = step & (v_ee < STUCK_SPEED) & (v_att > STUCK_SPEED)
+    on = mu > board_mu + SPOT_MARGIN
+
+    def summary(sel: np.ndarray) -> dict:
+        if not sel.any():
+            return {}
+        return {
+            "s": round(float(sel.sum()) / tick_hz, 2),
+            "mu": [round(float(np.percentile(mu[sel], q)), 3) for q in (50, 5, 95)],
+            "dead_band_cm": [round(100 * float(np.percentile(band[sel], q)), 2) for q in (50, 5, 95)],
+            "lead_cm": [round(100 * float(np.percentile(lead[sel], q)), 2) for q in (50, 5, 95)],
+            "lead_over_band": round(float(np.mean(lead[sel] > band[sel])), 3),
+            "stuck": round(float(np.mean(stuck[sel])), 3),
+        }
+
+    runs, start = [], None
+    for i in range(len(wipe) + 1):
+        if i < len(wipe) and stuck[i]:
+            start = i if start is None else start
+            continue
+        if start is not None and (i - start) / tick_hz >= MIN_STUCK_S:
+            # the lead the pad was held at, from the tick before the run to its last tick
+            first = max(start - 1, 0)
+            runs.append(
+                {
+                    "s": round((i - start) / tick_hz, 3),
+                    "on_spot": bool(on[start:i].any()),
+                    "lead_cm": [round(100 * float(lead[first]), 2), round(100 * float(lead[i - 1]), 2)],
+                    "dead_band_cm": round(100 * float(band[start:i].mean()), 2),
+                }
+            )
+        start = None
+    return {
+        "wiping_s": round(len(wipe) / tick_hz, 2),
+        "on_spot": summary(on),
+        "off_spot": summary(~on),
+        "stuck_runs": runs,
+    }
+
+
+def _trial(seed: int, variant: str, friction: str) -> dict:
+    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
+    from tract_core.eval.protocol import EvalConfig
+    from tract_core.sim.controller import ImpedanceGains
+    from tract_core.sim.env import EnvConfig, WipeEnv
+
+    loaded = load_policy(checkpoint_dir(default_checkpoint_root(), variant))
+    env = WipeEnv(loaded.env_config(time_limit=round(EvalConfig.time_limit_s * EnvConfig().tick_hz)))
+    loop = loaded.loop(env, variant)
+    loop.reset(seed=seed, friction=friction)
+    records = []
+    while not loop.done and not loop.info.get("tool_returned"):
+        records.append(loop.tick())
+    board_mu = loop.info["friction"]["board_mu"]
+    row = trial_contact(records, board_mu, ImpedanceGains().k_pos, env.config.tick_hz)
+    env.close()
+    return {"seed": seed, "tool_returned": bool(loop.info.get("tool_returned")), **row}
+
+
+def contact_table(variant: str, seeds: list[int], friction: str, workers: int = 1) -> dict:
+    """:func:`trial_contact` of the shipped ``variant`` on each seed (the protocol's time limit), and
+    over the trials the [median, min, max] of each trial's median μ, dead band and lead."""
+    trials = map_seeds(partial(_trial, variant=variant, friction=friction), seeds, workers, variant)
+    runs = [r for t in trials for r in t["stuck_runs"]]
+    spot = [r for r in runs if r["on_spot"]]
+    return {
+        "variant": variant,
+        "friction": friction,
+        "seeds": [seeds[0], seeds[-1]],
+        "on_spot_s": spread((t["on_spot"].get("s", 0.0) for t in trials), 2),
+        **{
+            f"{key}_{where}": spread((t[where][key][0] for t in trials if t[where]), 3)
+            for where in ("on_spot", "off_spot")
+            for key in ("mu", "dead_band_cm", "lead_cm")
+        },
+        "lead_over_band_on_spot": spread((t["on_spot"]["lead_over_band"] for t in trials if t["on_spot"]), 3),
+        "stuck_runs": len(runs),
+        "stuck_runs_on_spot": len(spot),
+        "longest_stuck_s": max((r["s"] for r in runs), default=0.0),
+        "lead_growth_while_stuck_cm": spread((r["lead_cm"][1] - r["lead_cm"][0] for r in runs), 2),
+        "trials": trials,
+    }
