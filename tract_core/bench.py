@@ -53,6 +53,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=8.0, help="duration (soak)")
     parser.add_argument("--variant", default="TR", help="shipped variant, e.g. TR or TF (contact)")
     parser.add_argument(
+        "--spot-raise",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="sticky spots this far above the board, 0-1 mm: a diagnostic world, not the protocol (contact)",
+    )
+    parser.add_argument(
         "--baseline",
         type=Path,
         help="checkpoint root whose T_F control tick is timed beside the shipped one (policy)",
@@ -159,4 +166,7 @@ def bench_contact(args: argparse.Namespace) -> dict:
     from tract_core.eval.contact import contact_table
 
     checkpoint_dir(".", args.variant)  # an unknown variant fails here, before any process starts
-    return contact_table(args.variant, _seeds(args, 6), args.friction, workers=args.workers)
+    if not 0.0 <= args.spot_raise <= 1.0:
+        raise UsageError(f"--spot-raise must be 0-1 mm, got {args.spot_raise}")
+    seeds, raise_m = _seeds(args, 6), args.spot_raise / 1000
+    return contact_table(args.variant, seeds, args.friction, workers=args.workers, spot_raise=raise_m)

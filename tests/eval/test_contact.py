@@ -69,3 +69,8 @@ def test_no_wiping_ticks():
 def test_bench_contact_refuses_an_unknown_variant(capsys):
     assert main(["bench", "contact", "--variant", "TX"]) == 2
     assert "unknown variant 'TX'" in capsys.readouterr().err
+
+
+def test_bench_contact_refuses_a_spot_raise_out_of_range(capsys):
+    assert main(["bench", "contact", "--spot-raise", "5"]) == 2
+    assert "--spot-raise must be 0-1 mm" in capsys.readouterr().err

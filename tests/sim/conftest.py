@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from tract_core.sim.env import EnvConfig, WipeEnv, _set_weld_relpose
+from tract_core.sim.scene import SceneConfig
 from tract_core.spaces import R_REF
 
 
@@ -21,9 +22,15 @@ def tool_in_hand(env: WipeEnv) -> float:
     return float(d.site_xpos[ids.tcp_site, 2] - (d.geom_xpos[ids.pad_geom, 2] - env.config.scene.pad_half[2]))
 
 
-def _pressed_env(surface: dict | None = None, depth: float = 0.015, xy=(0.55, 0.10), render: bool = False):
+def _pressed_env(
+    surface: dict | None = None,
+    depth: float = 0.015,
+    xy=(0.55, 0.10),
+    render: bool = False,
+    scene: SceneConfig | None = None,
+):
     """An env whose welded pad presses on the board at ``xy`` with the attractor ``depth`` below the top."""
-    env = WipeEnv(EnvConfig(render=render))
+    env = WipeEnv(EnvConfig(render=render, scene=scene or SceneConfig()))
     env.reset(seed=0)
     if surface is not None:
         from tract_core.sim.friction import apply_friction

@@ -127,3 +127,6 @@ def test_a_sticky_spot_carries_about_half_the_pad_load_whatever_its_size(pressed
     }
     _, _, info = pressed_env(spot)
     assert info["pad_mu"] == pytest.approx((0.45 + 1.0) / 2, abs=0.05)
+    # raised 0.3 mm (the `tract bench contact --spot-raise` diagnostic), it carries more of the load
+    _, _, info = pressed_env(spot, scene=SceneConfig(patch_raise=0.0003))
+    assert 0.8 < info["pad_mu"] < 1.0

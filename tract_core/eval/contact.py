@@ -85,14 +85,16 @@ def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick
     }
 
 
-def _trial(seed: int, variant: str, friction: str) -> dict:
+def _trial(seed: int, variant: str, friction: str, spot_raise: float) -> dict:
     from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
     from tract_core.eval.protocol import EvalConfig
     from tract_core.sim.controller import ImpedanceGains
     from tract_core.sim.env import EnvConfig, WipeEnv
+    from tract_core.sim.scene import SceneConfig
 
     loaded = load_policy(checkpoint_dir(default_checkpoint_root(), variant))
-    env = WipeEnv(loaded.env_config(time_limit=round(EvalConfig.time_limit_s * EnvConfig().tick_hz)))
+    limit = round(EvalConfig.time_limit_s * EnvConfig().tick_hz)
+    env = WipeEnv(loaded.env_config(time_limit=limit, scene=SceneConfig(patch_raise=spot_raise)))
     loop = loaded.loop(env, variant)
     loop.reset(seed=seed, friction=friction)
     records = []
@@ -101,19 +103,36 @@ def _trial(seed: int, variant: str, friction: str) -> dict:
     board_mu = loop.info["friction"]["board_mu"]
     row = trial_contact(records, board_mu, ImpedanceGains().k_pos, env.config.tick_hz)
     env.close()
-    return {"seed": seed, "tool_returned": bool(loop.info.get("tool_returned")), **row}
+    end = records[-1]
+    return {
+        "seed": seed,
+        "tool_returned": bool(loop.info.get("tool_returned")),
+        "dirt_left": round(float(end.dirt_remaining), 4),
+        "duration_s": round(end.time_s, 2),
+        **row,
+    }
 
 
-def contact_table(variant: str, seeds: list[int], friction: str, workers: int = 1) -> dict:
+def contact_table(
+    variant: str, seeds: list[int], friction: str, workers: int = 1, spot_raise: float = 0.0
+) -> dict:
     """:func:`trial_contact` of the shipped ``variant`` on each seed (the protocol's time limit), and
-    over the trials the [median, min, max] of each trial's median μ, dead band and lead."""
-    trials = map_seeds(partial(_trial, variant=variant, friction=friction), seeds, workers, variant)
+    over the trials the [median, min, max] of each trial's median μ, dead band and lead.
+
+    ``spot_raise`` [m] > 0 runs a diagnostic world outside the protocol: the spots stand that far
+    above the board (``SceneConfig.patch_raise``) and carry more of the pad's load. A trial's end
+    is reported as tool returned and dirt left, not judged."""
+    job = partial(_trial, variant=variant, friction=friction, spot_raise=spot_raise)
+    trials = map_seeds(job, seeds, workers, variant)
     runs = [r for t in trials for r in t["stuck_runs"]]
     spot = [r for r in runs if r["on_spot"]]
     return {
         "variant": variant,
         "friction": friction,
         "seeds": [seeds[0], seeds[-1]],
+        "spot_raise_mm": round(1000 * spot_raise, 3),
+        "tool_returned": sum(t["tool_returned"] for t in trials),
+        "dirt_left_pct": spread((100 * t["dirt_left"] for t in trials), 1),
         "on_spot_s": spread((t["on_spot"].get("s", 0.0) for t in trials), 2),
         **{
             f"{key}_{where}": spread((t[where][key][0] for t in trials if t[where]), 3)

@@ -65,6 +65,10 @@ class SceneConfig:
     overhead_margin: float = 0.01  # field of view past the board edge [m]
     n_patches: int = 4
     patch_max_half: float = 0.04  # compiled patch size; the friction model shrinks them per episode
+    # Spot top above the board top [m]. 0 in the benchmark: flush, a spot carries about half of the
+    # pad's load whatever it covers. > 0 only for `tract bench contact --spot-raise`, a diagnostic
+    # world: 0.3 mm up, a spot carries about three quarters of it (still whatever it covers).
+    patch_raise: float = 0.0
     offscreen: int = 256  # offscreen framebuffer edge [px], >= every render size
 
 
@@ -80,7 +84,7 @@ def _scene_xml(c: SceneConfig) -> str:
     overhead_fovy = np.degrees(2 * np.arctan(reach / (c.overhead_height - tb)))
     patches = "\n".join(
         f'<geom name="patch{i}" type="box" size="{c.patch_max_half} {c.patch_max_half} 0.003" '
-        f'pos="{bx} {by} {tb - 0.003}" group="4" rgba="0 0 0 0" contype="1" conaffinity="1"/>'
+        f'pos="{bx} {by} {tb - 0.003 + c.patch_raise}" group="4" rgba="0 0 0 0" contype="1" conaffinity="1"/>'
         for i in range(c.n_patches)
     )
     return f"""
