@@ -47,6 +47,7 @@ def _records(n: int) -> list[TickRecord]:
                 ee_pose=np.array([0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0]),
                 attractor_pose=np.array([0.5, 0.0, 0.29, 0.0, 1.0, 0.0, 0.0]),
                 dirt_remaining=1.0 - t / n,
+                pad_mu=None if t < 5 else (0.75 if 10 <= t < 20 else 0.3),  # lifted, then a spot
                 clamps={"workspace": t == 5},
                 events=["stall suspected"] if t == 7 else [],
                 images={"external": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)},
@@ -72,6 +73,10 @@ def test_series_read_back(tmp_path):
     raw = read_series(path, "phase/raw")
     assert accepted["scalars"].list.first().to_list() == [r.accepted_phase for r in records]
     assert raw["scalars"].list.first().to_list() == [r.raw_phase for r in records]
+
+    mu = read_series(path, "friction/pad_mu")  # no row while the pad touches nothing
+    assert mu["tick"].to_list() == [r.tick for r in records if r.pad_mu is not None]
+    assert mu["scalars"].list.first().to_list() == [r.pad_mu for r in records if r.pad_mu is not None]
 
     s = read_series(path, "integrator/s")
     np.testing.assert_allclose(s["scalars"].list.first().to_numpy(), [r.s for r in records])
