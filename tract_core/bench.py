@@ -162,10 +162,8 @@ def bench_friction(args: argparse.Namespace) -> dict:
 
 def bench_contact(args: argparse.Namespace) -> dict:
     """A shipped variant's wiping ticks over 6 seeds: μ under the pad, dead band, lead, stuck runs."""
-    from tract_core.eval.checkpoints import checkpoint_dir
     from tract_core.eval.contact import contact_table
 
-    checkpoint_dir(".", args.variant)  # an unknown variant fails here, before any process starts
     if not 0.0 <= args.spot_raise <= 1.0:
         raise UsageError(f"--spot-raise must be 0-1 mm, got {args.spot_raise}")
     seeds, raise_m = _seeds(args, 6), args.spot_raise / 1000

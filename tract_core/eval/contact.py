@@ -18,9 +18,11 @@ A tick is "on a spot" when μ under the pad exceeds the board's by more than ``S
 from __future__ import annotations
 
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 
+from tract_core.eval.trajectory import Trajectory, phase_runs
 from tract_core.sim.checks import STUCK_SPEED, map_seeds, spread
 from tract_core.task_graph import Phase
 from tract_core.telemetry import TickRecord
@@ -32,14 +34,14 @@ SPOT_MARGIN = 0.02  # μ above the board's: the pad touches a sticky spot
 
 def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick_hz: float) -> dict:
     """One trial's wiping ticks: time on and off spots, μ, dead band, lead, and its stuck runs."""
-    wipe = [r for r in records if r.oracle_phase == Phase.P3 and (r.contact_force or 0.0) >= MIN_FORCE]
-    if len(wipe) < 2:
-        return {"wiping_s": len(wipe) / tick_hz, "on_spot": {}, "off_spot": {}, "stuck_runs": []}
-    tick = np.array([r.tick for r in wipe])
-    ee = np.array([r.ee_pose[:2] for r in wipe])
-    att = np.array([r.attractor_pose[:2] for r in wipe])
-    mu = np.array([r.pad_mu for r in wipe], dtype=float)
-    band = mu * np.array([r.contact_force for r in wipe]) / k_pos
+    traj = Trajectory.from_records(records)
+    wipe = (traj.oracle_phase == Phase.P3) & (traj.force >= MIN_FORCE)
+    wiping_s = round(float(wipe.sum()) / tick_hz, 2)
+    if wipe.sum() < 2:
+        return {"wiping_s": wiping_s, "on_spot": {}, "off_spot": {}, "stuck_runs": []}
+    tick, ee, att = traj.tick[wipe], traj.ee_pos[wipe, :2], traj.attractor_pos[wipe, :2]
+    mu = traj.pad_mu[wipe]
+    band = mu * traj.force[wipe] / k_pos
     lead = np.linalg.norm(att - ee, axis=1)
     # speeds over consecutive ticks only: a gap in the wiping ticks is a lift-off, not a move
     step = np.r_[False, np.diff(tick) == 1]
@@ -48,51 +50,51 @@ def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick
     stuck = step & (v_ee < STUCK_SPEED) & (v_att > STUCK_SPEED)
     on = mu > board_mu + SPOT_MARGIN
 
+    def spread_of(x: np.ndarray, scale: float, digits: int) -> list[float]:
+        """[median, 5th, 95th percentile] of ``scale * x``."""
+        return [round(scale * float(np.percentile(x, q)), digits) for q in (50, 5, 95)]
+
     def summary(sel: np.ndarray) -> dict:
         if not sel.any():
             return {}
         return {
             "s": round(float(sel.sum()) / tick_hz, 2),
-            "mu": [round(float(np.percentile(mu[sel], q)), 3) for q in (50, 5, 95)],
-            "dead_band_cm": [round(100 * float(np.percentile(band[sel], q)), 2) for q in (50, 5, 95)],
-            "lead_cm": [round(100 * float(np.percentile(lead[sel], q)), 2) for q in (50, 5, 95)],
+            "mu": spread_of(mu[sel], 1, 3),
+            "dead_band_cm": spread_of(band[sel], 100, 2),
+            "lead_cm": spread_of(lead[sel], 100, 2),
             "lead_over_band": round(float(np.mean(lead[sel] > band[sel])), 3),
             "stuck": round(float(np.mean(stuck[sel])), 3),
         }
 
-    runs, start = [], None
-    for i in range(len(wipe) + 1):
-        if i < len(wipe) and stuck[i]:
-            start = i if start is None else start
-            continue
-        if start is not None and (i - start) / tick_hz >= MIN_STUCK_S:
-            # the lead the pad was held at, from the tick before the run to its last tick
-            first = max(start - 1, 0)
+    runs = []
+    for held, first, last in phase_runs(stuck):
+        n = last - first + 1
+        if held and n / tick_hz >= MIN_STUCK_S:
+            before = max(first - 1, 0)  # the lead the pad was held at: from the tick before the run
             runs.append(
                 {
-                    "s": round((i - start) / tick_hz, 3),
-                    "on_spot": bool(on[start:i].any()),
-                    "lead_cm": [round(100 * float(lead[first]), 2), round(100 * float(lead[i - 1]), 2)],
-                    "dead_band_cm": round(100 * float(band[start:i].mean()), 2),
+                    "s": round(n / tick_hz, 3),
+                    "on_spot": bool(on[first : last + 1].any()),
+                    "lead_cm": [round(100 * float(lead[before]), 2), round(100 * float(lead[last]), 2)],
+                    "dead_band_cm": round(100 * float(band[first : last + 1].mean()), 2),
                 }
             )
-        start = None
     return {
-        "wiping_s": round(len(wipe) / tick_hz, 2),
+        "wiping_s": wiping_s,
         "on_spot": summary(on),
         "off_spot": summary(~on),
         "stuck_runs": runs,
     }
 
 
-def _trial(seed: int, variant: str, friction: str, spot_raise: float) -> dict:
-    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root, load_policy
+def _trial(seed: int, checkpoint: Path, variant: str, friction: str, spot_raise: float) -> dict:
+    from tract_core.eval.checkpoints import load_policy
     from tract_core.eval.protocol import EvalConfig
     from tract_core.sim.controller import ImpedanceGains
     from tract_core.sim.env import EnvConfig, WipeEnv
     from tract_core.sim.scene import SceneConfig
 
-    loaded = load_policy(checkpoint_dir(default_checkpoint_root(), variant))
+    loaded = load_policy(checkpoint)
     limit = round(EvalConfig.time_limit_s * EnvConfig().tick_hz)
     env = WipeEnv(loaded.env_config(time_limit=limit, scene=SceneConfig(patch_raise=spot_raise)))
     loop = loaded.loop(env, variant)
@@ -122,7 +124,10 @@ def contact_table(
     ``spot_raise`` [m] > 0 runs a diagnostic world outside the protocol: the spots stand that far
     above the board (``SceneConfig.patch_raise``) and carry more of the pad's load. A trial's end
     is reported as tool returned and dirt left, not judged."""
-    job = partial(_trial, variant=variant, friction=friction, spot_raise=spot_raise)
+    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root
+
+    checkpoint = checkpoint_dir(default_checkpoint_root(), variant)  # an unknown variant fails here
+    job = partial(_trial, checkpoint=checkpoint, variant=variant, friction=friction, spot_raise=spot_raise)
     trials = map_seeds(job, seeds, workers, variant)
     runs = [r for t in trials for r in t["stuck_runs"]]
     spot = [r for r in runs if r["on_spot"]]

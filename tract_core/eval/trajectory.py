@@ -1,8 +1,9 @@
-"""A trial's TickRecords as aligned numpy columns: what the stall detector, judge and reviewer read.
+"""A trial's TickRecords as aligned numpy columns, for the stall detector, judge, reviewer, contact table.
 
 Only fields the control loop already put into each :class:`~tract_core.telemetry.TickRecord` are
-used, and only the privileged, physical ones (oracle phase, grasp, TCP pose, dirt, pad force) plus
-the command that was sent: never the policy's raw or accepted phase, so every rule applies to A0 too.
+used, and only the privileged, physical ones (oracle phase, grasp, TCP pose, attractor position,
+dirt, pad force, μ under the pad) plus the command that was sent: never the policy's raw or accepted
+phase, so every rule applies to A0 too.
 A missing value becomes NaN (or -1 for the oracle phase, False for the grasp).
 """
 
@@ -29,6 +30,8 @@ class Trajectory:
     command: np.ndarray  # float[N, 7] action sent to the environment (NaN where none)
     dirt: np.ndarray  # float[N] remaining fraction of the initial dirt texels
     force: np.ndarray  # float[N] pad normal force [N]
+    attractor_pos: np.ndarray  # float[N, 3] commanded attractor after the env's clamps [m]
+    pad_mu: np.ndarray  # float[N] sliding μ under the pad (NaN without contact)
 
     def __len__(self) -> int:
         return len(self.tick)
@@ -61,6 +64,8 @@ class Trajectory:
             command=np.array([vec(r.command, ACTION_DIM) for r in records]).reshape(-1, ACTION_DIM),
             dirt=np.array([num(r.dirt_remaining) for r in records]),
             force=np.array([num(r.contact_force) for r in records]),
+            attractor_pos=np.array([vec(r.attractor_pose, 3) for r in records]).reshape(-1, 3),
+            pad_mu=np.array([num(r.pad_mu) for r in records]),
         )
 
 
