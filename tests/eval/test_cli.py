@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import mujoco
 import numpy as np
 import polars as pl
 import pytest
+import torch
 from eval_standins import random_checkpoints
 
 from tract_core.cli import main
@@ -33,6 +35,9 @@ def _check_outputs(out, variants: list[str], trials: int) -> pl.DataFrame:
     protocol = json.loads((out / "protocol.json").read_text())
     assert (protocol["benchmark"], protocol["revision"]) == (BENCHMARK, PROTOCOL_REVISION)
     assert protocol["command"].startswith("tract eval") and protocol["config"]["time_limit_s"] > 0
+    env = protocol["environment"]
+    assert env["versions"]["mujoco"] == mujoco.__version__ and env["versions"]["torch"] == torch.__version__
+    assert env["kernels"] == torch.backends.cpu.get_cpu_capability() and env["cpu"]
     for row in df.iter_rows(named=True):
         rrd = out / row["recording"]
         gamma = read_series(rrd, "route/gamma")
@@ -162,6 +167,14 @@ def test_resume_keeps_the_finished_trials_and_refuses_another_protocol(tmp_path,
         assert main(args) == 2, why
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--resume:" in err, (why, err)
+    written = (out / "protocol.json").read_text()
+    protocol = json.loads(written)
+    protocol["environment"]["kernels"] = "NO_SUCH_ISA"  # as if run where torch dispatched other kernels
+    (out / "protocol.json").write_text(json.dumps(protocol))
+    assert main(sweep(2)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "other arithmetic (kernels NO_SUCH_ISA -> " in err, err
+    (out / "protocol.json").write_text(written)
     assert pl.read_parquet(out / "trials.parquet").equals(both)  # no refusal touched the run
     assert not (tmp_path / "new").exists()
 

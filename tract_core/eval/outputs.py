@@ -4,8 +4,8 @@
 - ``table.md``: Table I with Wilson intervals (:mod:`tract_core.eval.table`);
 - ``summary.parquet``: the same table as numbers;
 - ``wiping.png``: the wiping figure (:mod:`tract_core.eval.figure`);
-- ``protocol.json``: the benchmark and its protocol revision, the command line and every criterion
-  the trials were held to.
+- ``protocol.json``: the benchmark and its protocol revision, the command line, every criterion
+  the trials were held to and the environment they ran in (:func:`environment`).
 
 The tables and ``protocol.json`` are written to a temporary file and renamed into place, so that a
 reader (the dashboard polls ``results/``) sees the old file or the new one, never half of one.
@@ -13,13 +13,16 @@ reader (the dashboard polls ``results/``) sees the old file or the new one, neve
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
+import platform
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
 import polars as pl
+import torch
 
 from tract_core.eval.figure import wiping_figure
 from tract_core.eval.protocol import EvalConfig
@@ -71,6 +74,32 @@ TRIAL_SCHEMA: dict[str, pl.DataType] = {
 }
 TRIALS = "trials.parquet"
 PROTOCOL = "protocol.json"
+LIBRARIES = ("mujoco", "torch", "numpy", "opencv-python-headless")  # what a trial's arithmetic runs through
+
+
+def _cpu() -> str:
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
+    return next(
+        (line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), platform.machine()
+    )
+
+
+def environment() -> dict:
+    """What a trial depends on besides the code and the checkpoints: library versions, torch's CPU
+    kernels (``kernels``: the vector ISA its ops dispatch to), the CPU and the renderer.
+
+    A trial is deterministic on one install, but its arithmetic is not the same across them: forcing
+    AVX2 kernels on an AVX-512 host moves a trial's end by a few ticks (docs/evaluation.md,
+    "Reproducing a table"), so the table says what it ran on.
+    """
+    return {
+        "versions": {"python": platform.python_version()}
+        | {name: importlib.metadata.version(name) for name in LIBRARIES},
+        "kernels": torch.backends.cpu.get_cpu_capability(),
+        "cpu": _cpu(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+    }
 
 
 def trials_frame(rows: list[dict]) -> pl.DataFrame:
@@ -109,7 +138,13 @@ def write_outputs(rows: list[dict], out_dir: Path, config: EvalConfig, command: 
     trials = trials_frame(rows)
     write_atomically(out_dir / TRIALS, trials.write_parquet)
     protocol = json.dumps(
-        {"benchmark": BENCHMARK, "revision": PROTOCOL_REVISION, "command": command, "config": asdict(config)},
+        {
+            "benchmark": BENCHMARK,
+            "revision": PROTOCOL_REVISION,
+            "command": command,
+            "config": asdict(config),
+            "environment": environment(),
+        },
         indent=2,
     )
     write_atomically(out_dir / PROTOCOL, lambda tmp: tmp.write_text(protocol))

@@ -3,8 +3,9 @@
 Ctrl-C leaves ``trials.parquet`` and ``protocol.json`` with the finished trials
 (:class:`tract_core.eval.runner.SweepInterrupted`). A resumed sweep keeps a finished row only if
 it is the trial the new command would run: the same benchmark and protocol revision, the same
-``EvalConfig`` (time limit, criteria, recording), a trial id among the new specs (variant,
-friction, scene, seed) and the same checkpoint directory. Anything else is refused in one line, so
+``EvalConfig`` (time limit, criteria, recording), the same library versions and CPU kernels
+(:func:`tract_core.eval.outputs.environment`), a trial id among the new specs (variant, friction,
+scene, seed) and the same checkpoint directory. Anything else is refused in one line, so
 that one table never mixes two protocols. A trial is the same whichever worker or process runs it
 (docs/evaluation.md, "Protocol revisions"), so the merged table equals an uninterrupted one.
 """
@@ -19,9 +20,14 @@ import polars as pl
 
 from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import checkpoint_dir
-from tract_core.eval.outputs import PROTOCOL, TRIALS
+from tract_core.eval.outputs import PROTOCOL, TRIALS, environment
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.world import BENCHMARK, PROTOCOL_REVISION
+
+
+def _arithmetic(env: dict) -> dict[str, str]:
+    """The parts of an environment a resumed table may not mix: library versions and CPU kernels."""
+    return {**env.get("versions", {}), "kernels": env.get("kernels")}
 
 
 def finished_rows(out_dir: Path, specs: list[TrialSpec], config: EvalConfig, root: Path) -> dict[str, dict]:
@@ -40,6 +46,13 @@ def finished_rows(out_dir: Path, specs: list[TrialSpec], config: EvalConfig, roo
             f"--resume: {out_dir} ran another protocol config (--time-limit, --no-record): "
             f"use the earlier command's ({earlier.get('command')})"
         )
+    if "environment" in earlier:  # tables written before protocol.json recorded it carry none
+        then, now = _arithmetic(earlier["environment"]), _arithmetic(environment())
+        differ = [f"{key} {then.get(key)} -> {value}" for key, value in now.items() if then.get(key) != value]
+        if differ:
+            raise UsageError(
+                f"--resume: {out_dir} ran on other arithmetic ({', '.join(differ)}): start a new --out"
+            )
     wanted = {s.trial_id: s for s in specs}
     rows = {row["trial_id"]: row for row in pl.read_parquet(out_dir / TRIALS).iter_rows(named=True)}
     extra = sorted(set(rows) - set(wanted))
