@@ -49,6 +49,11 @@ def test_a_pad_held_on_a_spot_while_its_attractor_moves_on():
     # the lead grows by the attractor's 1 mm per tick while the pad is held: 1.5 -> 2.1 cm
     assert run["lead_cm"] == pytest.approx([1.5, 2.1], abs=0.01)
     assert run["dead_band_cm"] == pytest.approx(2.0)
+    # the attractor keeps its 3 cm/s whether the pad slides or is held
+    assert run["target_speed_cm_s"] == pytest.approx(3.0) and bare["target_speed_sliding_cm_s"][
+        0
+    ] == pytest.approx(3.0)
+    assert spot["target_speed_sliding_cm_s"] == []  # never slid on the spot
 
 
 def test_a_gap_between_wiping_ticks_is_not_a_stuck_pad():

@@ -9,7 +9,10 @@ normal force ≥ ``MIN_FORCE``) this reads, from the per-tick record alone:
 - the dead band μ F_n / K, with K the controller's translational stiffness;
 - the lead, the horizontal distance from the TCP to its attractor;
 - stuck runs: the TCP (the pad is welded to the hand) slower than ``STUCK_SPEED`` while the
-  attractor moves faster, for ≥ ``MIN_STUCK_S``, and how far the lead grew before the pad moved.
+  attractor moves faster, for ≥ ``MIN_STUCK_S``, and how far the lead grew before the pad moved;
+- the target speed, the attractor's horizontal speed, while the pad slides and while it is held.
+  Equal speeds mean targets that keep their pace whatever the pad does; a policy that reacted to a
+  held pad would slow its targets (or speed them up, to push).
 
 A tick is "on a spot" when μ under the pad exceeds the board's by more than ``SPOT_MARGIN``.
 ``tract bench contact`` prints :func:`contact_table`.
@@ -48,6 +51,7 @@ def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick
     v_ee = np.r_[0.0, np.linalg.norm(np.diff(ee, axis=0), axis=1)] * tick_hz
     v_att = np.r_[0.0, np.linalg.norm(np.diff(att, axis=0), axis=1)] * tick_hz
     stuck = step & (v_ee < STUCK_SPEED) & (v_att > STUCK_SPEED)
+    sliding = step & (v_ee >= STUCK_SPEED)
     on = mu > board_mu + SPOT_MARGIN
 
     def spread_of(x: np.ndarray, scale: float, digits: int) -> list[float]:
@@ -64,6 +68,9 @@ def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick
             "lead_cm": spread_of(lead[sel], 100, 2),
             "lead_over_band": round(float(np.mean(lead[sel] > band[sel])), 3),
             "stuck": round(float(np.mean(stuck[sel])), 3),
+            "target_speed_sliding_cm_s": spread_of(v_att[sel & sliding], 100, 2)
+            if (sel & sliding).any()
+            else [],
         }
 
     runs = []
@@ -77,6 +84,7 @@ def trial_contact(records: list[TickRecord], board_mu: float, k_pos: float, tick
                     "on_spot": bool(on[first : last + 1].any()),
                     "lead_cm": [round(100 * float(lead[before]), 2), round(100 * float(lead[last]), 2)],
                     "dead_band_cm": round(100 * float(band[first : last + 1].mean()), 2),
+                    "target_speed_cm_s": round(100 * float(v_att[first : last + 1].mean()), 2),
                 }
             )
     return {
@@ -149,5 +157,17 @@ def contact_table(
         "stuck_runs_on_spot": len(spot),
         "longest_stuck_s": max((r["s"] for r in runs), default=0.0),
         "lead_growth_while_stuck_cm": spread((r["lead_cm"][1] - r["lead_cm"][0] for r in runs), 2),
+        "target_speed_while_stuck_cm_s": spread((r["target_speed_cm_s"] for r in runs), 2),
+        **{
+            f"target_speed_sliding_cm_s_{where}": spread(
+                (
+                    t[where]["target_speed_sliding_cm_s"][0]
+                    for t in trials
+                    if t[where].get("target_speed_sliding_cm_s")
+                ),
+                2,
+            )
+            for where in ("on_spot", "off_spot")
+        },
         "trials": trials,
     }
