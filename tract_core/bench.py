@@ -37,6 +37,11 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
     "visibility": ("tract_core.bench", "bench_visibility", "residual-dirt pixels per view (docs/task.md)"),
     "friction": ("tract_core.bench", "bench_friction", "physics-only friction precondition table"),
     "contact": ("tract_core.bench", "bench_contact", "closed-loop lead against the dead band under the pad"),
+    "reach": (
+        "tract_core.bench",
+        "bench_reach",
+        "does the hand before the grasp follow the tool? (docs/results.md)",
+    ),
 }
 
 
@@ -51,7 +56,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="seeds SEED..SEED+N-1 (world checks)")
     parser.add_argument("--workers", type=int, default=1, help="processes (world checks)")
     parser.add_argument("--minutes", type=float, default=8.0, help="duration (soak)")
-    parser.add_argument("--variant", default="TR", help="shipped variant, e.g. TR or TF (contact)")
+    parser.add_argument("--variant", default="TR", help="shipped variant, e.g. TR or TF (contact, reach)")
+    parser.add_argument(
+        "--checkpoints",
+        type=Path,
+        default=None,
+        help="checkpoint root holding <arch>/ dirs (reach; default: shipped)",
+    )
+    parser.add_argument("--scene", default="randomized", help="fixed or randomized holder pose (reach)")
     parser.add_argument(
         "--spot-raise",
         type=float,
@@ -168,3 +180,16 @@ def bench_contact(args: argparse.Namespace) -> dict:
         raise UsageError(f"--spot-raise must be 0-1 mm, got {args.spot_raise}")
     seeds, raise_m = _seeds(args, 6), args.spot_raise / 1000
     return contact_table(args.variant, seeds, args.friction, workers=args.workers, spot_raise=raise_m)
+
+
+def bench_reach(args: argparse.Namespace) -> dict:
+    """The hand at 2 s against the tool, for a variant and for the expert, over 30 seeds."""
+    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root
+    from tract_core.eval.reach import reach_table
+    from tract_core.world import parse_scene
+
+    checkpoint = checkpoint_dir(args.checkpoints or default_checkpoint_root(), args.variant)
+    if not (checkpoint / "model.safetensors").is_file():
+        raise UsageError(f"{checkpoint} holds no checkpoint (model.safetensors)")
+    scene = parse_scene(args.scene)
+    return reach_table(checkpoint, args.variant, _seeds(args, 30), scene, workers=args.workers)
