@@ -15,6 +15,7 @@ def test_a_hand_that_follows_the_tool_has_slope_one_and_a_fixed_hand_slope_zero(
     assert tracking["x"]["offset_mm"] == [1.0, 1.0, 1.0] and tracking["y"]["offset_mm"] == [-2.0, -2.0, -2.0]
     fixed = follows(np.tile([0.395, -0.315], (4, 1)), tool)
     assert fixed["x"]["slope"] == pytest.approx(0.0, abs=1e-9) and fixed["y"]["hand_sd_mm"] == 0.0
+    assert fixed["x"]["corr"] is None  # undefined, and not a NaN in the JSON
     assert fixed["y"]["tool_sd_mm"] == pytest.approx(1000 * tool[:, 1].std(), abs=0.05)
 
 

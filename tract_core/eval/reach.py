@@ -22,14 +22,16 @@ HOVER_S = 2.0  # [s] after the reset: the expert's hand is over the tool, before
 
 
 def follows(hand: np.ndarray, tool: np.ndarray) -> dict:
-    """Per axis: slope and correlation of ``hand`` on ``tool`` ([N, 2], m), their s.d. and the
-    [median, min, max] hand - tool offset, in mm."""
+    """Per axis: slope and correlation of ``hand`` on ``tool`` ([N, 2], m; no correlation for a hand
+    that never moves), their s.d. and the [median, min, max] hand - tool offset, in mm."""
     out = {}
     for i, axis in enumerate("xy"):
         h, t = hand[:, i], tool[:, i]
         out[axis] = {
             "slope": round(float(np.polyfit(t, h, 1)[0]), 3),
-            "corr": round(float(np.corrcoef(t, h)[0, 1]), 3),
+            "corr": round(float(np.corrcoef(t, h)[0, 1]), 3)
+            if h.std() > 0
+            else None,  # a still hand: undefined
             "hand_sd_mm": round(1000 * float(h.std()), 1),
             "tool_sd_mm": round(1000 * float(t.std()), 1),
             "offset_mm": spread(1000 * (h - t), 1),
