@@ -1,12 +1,14 @@
 """End to end in headless Chromium: open the dashboard, start a run, watch the plots change.
 
-Saves ``artifacts/dashboard.png`` (the README's screenshot, copied to ``docs/img/dashboard.png``).
+Saves ``artifacts/dashboard.png``; with ``TRACT_REFRESH_SCREENSHOT=1`` it also replaces the README's
+screenshot ``docs/img/dashboard.png``, so that an ordinary test run leaves the checkout clean.
 The run uses the shipped TRACT checkpoint when one exists, else the stand-in policy on the real
 control loop (conftest), so the screenshot shows whichever is real in this checkout.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from pathlib import Path
@@ -86,8 +88,8 @@ def test_dashboard_runs_and_plots_change(tmp_path):
             shot = ROOT / "artifacts" / "dashboard.png"
             shot.parent.mkdir(exist_ok=True)
             page.screenshot(path=str(shot))
-            (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(shot, ROOT / "docs" / "img" / "dashboard.png")
+            if os.environ.get("TRACT_REFRESH_SCREENSHOT") == "1":
+                shutil.copyfile(shot, ROOT / "docs" / "img" / "dashboard.png")
             guard.check()
     finally:
         stack.close()
