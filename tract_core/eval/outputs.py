@@ -22,7 +22,6 @@ from dataclasses import asdict
 from pathlib import Path
 
 import polars as pl
-import torch
 
 from tract_core.eval.figure import wiping_figure
 from tract_core.eval.protocol import EvalConfig
@@ -93,6 +92,8 @@ def environment() -> dict:
     AVX2 kernels on an AVX-512 host moves a trial's end by a few ticks (docs/evaluation.md,
     "Reproducing a table"), so the table says what it ran on.
     """
+    import torch  # here, not at the top: the review catalog and the CLI's light paths import this module
+
     return {
         "versions": {"python": platform.python_version()}
         | {name: importlib.metadata.version(name) for name in LIBRARIES},
