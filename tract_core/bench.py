@@ -184,12 +184,13 @@ def bench_contact(args: argparse.Namespace) -> dict:
 
 def bench_reach(args: argparse.Namespace) -> dict:
     """The hand at 2 s against the tool, for a variant and for the expert, over 30 seeds."""
-    from tract_core.eval.checkpoints import checkpoint_dir, default_checkpoint_root
+    from tract_core.eval.checkpoints import check_checkpoints, checkpoint_dir, default_checkpoint_root
     from tract_core.eval.reach import reach_table
     from tract_core.world import parse_scene
 
-    checkpoint = checkpoint_dir(args.checkpoints or default_checkpoint_root(), args.variant)
-    if not (checkpoint / "model.safetensors").is_file():
-        raise UsageError(f"{checkpoint} holds no checkpoint (model.safetensors)")
+    root = args.checkpoints or default_checkpoint_root()
+    check_checkpoints(root, [args.variant])
     scene = parse_scene(args.scene)
-    return reach_table(checkpoint, args.variant, _seeds(args, 30), scene, workers=args.workers)
+    return reach_table(
+        checkpoint_dir(root, args.variant), args.variant, _seeds(args, 30), scene, workers=args.workers
+    )

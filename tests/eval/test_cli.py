@@ -98,6 +98,9 @@ def test_eval_rejects_bad_input(tmp_path, capsys):
     assert main(["eval", "--variants", "TX", "--out", str(tmp_path / "o")]) == 2
     assert main(["eval", "--variants", "A0", "--out", str(tmp_path / "o"), "--checkpoints", str(root)]) == 2
     assert "act" in capsys.readouterr().err  # A0's checkpoint directory is missing
+    (root / "act").mkdir()  # a directory without weights is no checkpoint either
+    assert main(["eval", "--variants", "A0", "--out", str(tmp_path / "o"), "--checkpoints", str(root)]) == 2
+    assert f"missing checkpoints: {root / 'act' / 'model.safetensors'}" in capsys.readouterr().err
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "x").write_text("")
     assert (

@@ -35,4 +35,4 @@ def test_bench_reach_runs_a_checkpoint_and_the_expert_on_the_same_seeds(tmp_path
 def test_bench_reach_refuses_a_root_without_the_checkpoint(tmp_path, capsys):
     assert main(["bench", "reach", "--checkpoints", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "holds no checkpoint" in err
+    assert err.count("\n") == 1 and "missing checkpoints" in err

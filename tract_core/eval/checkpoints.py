@@ -39,6 +39,14 @@ def checkpoint_dir(root: str | Path, variant: str) -> Path:
     return Path(root) / ARCH_FOR_VARIANT[variant]
 
 
+def check_checkpoints(root: Path, variants: list[str]) -> None:
+    """Fail before any trial starts if a variant's checkpoint (``model.safetensors``) is missing."""
+    weights = [checkpoint_dir(root, v) / "model.safetensors" for v in variants]
+    missing = sorted({str(w) for w in weights if not w.is_file()})
+    if missing:
+        raise UsageError(f"missing checkpoints: {', '.join(missing)} (see `tract train --out`)")
+
+
 @dataclass
 class LoadedPolicy:
     policy: Policy

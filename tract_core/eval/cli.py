@@ -24,7 +24,7 @@ from pathlib import Path
 
 from tract_core import backend
 from tract_core.errors import UsageError
-from tract_core.eval.checkpoints import default_checkpoint_root
+from tract_core.eval.checkpoints import check_checkpoints, default_checkpoint_root
 from tract_core.eval.outputs import TRIALS, write_outputs
 from tract_core.eval.protocol import (
     TEST_SEED,
@@ -36,7 +36,7 @@ from tract_core.eval.protocol import (
     trial_specs,
 )
 from tract_core.eval.resume import finished_rows
-from tract_core.eval.runner import SweepInterrupted, check_checkpoints, discard_unfinished, run_trials
+from tract_core.eval.runner import SweepInterrupted, discard_unfinished, run_trials
 from tract_core.world import parse_scene
 
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tract_core.backend import Backend, LocalBackend, Shipped, local_path, scratch_dir, track
-from tract_core.errors import UsageError
 from tract_core.eval.checkpoints import LoadedPolicy, checkpoint_dir, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
 from tract_core.eval.trial import BOARDS, RECORDINGS, run_trial
@@ -117,13 +116,6 @@ class TrialWorker:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
-
-
-def check_checkpoints(root: Path, variants: list[str]) -> None:
-    """Fail before any trial starts if a variant's checkpoint directory is missing."""
-    missing = sorted({str(checkpoint_dir(root, v)) for v in variants if not checkpoint_dir(root, v).is_dir()})
-    if missing:
-        raise UsageError(f"missing checkpoint directories: {', '.join(missing)} (see `tract train --out`)")
 
 
 def discard_unfinished(out_dir: Path, rows: list[dict]) -> None:
