@@ -27,11 +27,10 @@ def follows(hand: np.ndarray, tool: np.ndarray) -> dict:
     out = {}
     for i, axis in enumerate("xy"):
         h, t = hand[:, i], tool[:, i]
+        still = h.std() == 0  # the correlation is undefined, and would be a NaN in the JSON
         out[axis] = {
             "slope": round(float(np.polyfit(t, h, 1)[0]), 3),
-            "corr": round(float(np.corrcoef(t, h)[0, 1]), 3)
-            if h.std() > 0
-            else None,  # a still hand: undefined
+            "corr": None if still else round(float(np.corrcoef(t, h)[0, 1]), 3),
             "hand_sd_mm": round(1000 * float(h.std()), 1),
             "tool_sd_mm": round(1000 * float(t.std()), 1),
             "offset_mm": spread(1000 * (h - t), 1),
