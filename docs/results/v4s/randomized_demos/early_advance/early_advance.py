@@ -245,9 +245,14 @@ def inspect(ckpt: Path, scene: str, seeds: list[int]) -> None:
         )
 
 
+def _frames(data: Path) -> pl.DataFrame:
+    """Every frame of a LeRobot v3.0 dataset's parquet files."""
+    return pl.concat([pl.read_parquet(p) for p in sorted((data / "data").rglob("*.parquet"))])
+
+
 def demo_force(data: Path) -> np.ndarray:
     """Mean force over the demonstrations' P3 ticks with the pad pressing (|f| > 3 N)."""
-    frames = pl.concat([pl.read_parquet(p) for p in sorted((data / "data").rglob("*.parquet"))])
+    frames = _frames(data)
     state = np.stack(frames["observation.state"].to_numpy())
     pressing = (frames["phase"].to_numpy() == P3) & (np.linalg.norm(state[:, FORCE], axis=1) > CONTACT_N)
     return state[pressing, FORCE].mean(0).astype(np.float32)
@@ -255,7 +260,7 @@ def demo_force(data: Path) -> np.ndarray:
 
 def demos(data: Path) -> None:
     """At each P3 -> P4 label: the force, and whether the attractor has begun to rise."""
-    frames = pl.concat([pl.read_parquet(p) for p in sorted((data / "data").rglob("*.parquet"))])
+    frames = _frames(data)
     forces, raised = [], 0
     for _, ep in frames.group_by("episode_index", maintain_order=True):
         phase = ep["phase"].to_numpy()
