@@ -10,6 +10,7 @@ Run from the repository root with the project's interpreter, ``S`` being this fi
     python S rework CKPT SCENE FRICTION THRESHOLD DEBOUNCE SEED...
     python S inspect CKPT SCENE SEED...
     python S demos DATA
+    python S figure PNG LIFT_TXT...
 
 CKPT is a tract checkpoint directory (``tract_core/checkpoints/tract`` or a ``tract train --out``).
 ``swap``, ``hold`` and ``nocross`` wrap the policy's frozen tick graphs (``TractPolicy._graphs``) to read
@@ -279,6 +280,33 @@ def demos(data: Path) -> None:
     print("mean pressing force in P3 [N]:", demo_force(data).round(2))
 
 
+def figure(png: Path, traces: list[Path]) -> None:
+    """One column per ``lift`` output: hand and command z, contact force, k_t, p_adv, against tick."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.2 * len(traces), 7.5), layout="constrained")
+    axes = fig.subplots(4, len(traces), sharex="col", squeeze=False)
+    for col, path in enumerate(traces):
+        t = pl.read_csv(path, separator=" ")
+        tick = t["tick"].to_numpy()
+        ax = axes[:, col]
+        ax[0].plot(tick, 1e3 * t["hand_z_m"].to_numpy(), label="hand z")
+        ax[0].plot(tick, 1e3 * t["policy_z_m"].to_numpy(), label="command z (fused chunk)")
+        ax[1].plot(tick, t["force_N"].to_numpy(), color="C2")
+        ax[2].step(tick, t["k_t"].to_numpy(), where="post", color="C4")
+        ax[3].plot(tick, t["p_adv"].to_numpy(), color="C3", label="p_adv")
+        ax[3].step(tick, t["phase"].to_numpy() == P4, where="post", color="k", lw=0.8, label="P4 accepted")
+        ax[0].set_title(path.stem.removeprefix("lift_"), fontsize=9)
+        for a, name in zip(ax, ("z [mm]", "contact force [N]", "newest chunk's k_t", "p_adv"), strict=True):
+            a.set_ylabel(name)
+            a.grid(alpha=0.3)
+        ax[-1].set_xlabel("tick (30 Hz)")
+        if col == 0:
+            ax[0].legend(fontsize=7)
+            ax[3].legend(fontsize=7)
+    fig.savefig(png, dpi=110)
+
+
 def main(argv: list[str]) -> None:
     cmd, args = argv[0], argv[1:]
     if cmd == "swap":
@@ -296,8 +324,12 @@ def main(argv: list[str]) -> None:
         inspect(Path(args[0]), args[1], [int(s) for s in args[2:]])
     elif cmd == "demos":
         demos(Path(args[0]))
+    elif cmd == "figure":
+        figure(Path(args[0]), [Path(a) for a in args[1:]])
     else:
-        raise SystemExit(f"unknown command {cmd!r} (swap, lift, hold, nocross, rework, inspect, demos)")
+        raise SystemExit(
+            f"unknown command {cmd!r} (swap, lift, hold, nocross, rework, inspect, demos, figure)"
+        )
 
 
 if __name__ == "__main__":
