@@ -20,6 +20,7 @@ or change what the Manager and the generator are given; nothing is written to th
 from __future__ import annotations
 
 import sys
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,9 +30,9 @@ import torch
 
 from tract_core.eval.checkpoints import LoadedPolicy, load_policy
 from tract_core.eval.protocol import EvalConfig, TrialSpec
-from tract_core.eval.trial import run_trial
+from tract_core.eval.runner import TrialWorker
+from tract_core.policy.inference import _Decode
 from tract_core.runtime import ControlLoop
-from tract_core.sim.env import EnvConfig, WipeEnv
 
 P3, P4 = 3, 4
 LAG = 30  # ticks: the reference is 1 s before the advance, when p_adv is ~0
@@ -40,9 +41,15 @@ STATE_GROUPS = {"pos": slice(0, 6), "vel": slice(6, 9), "force": FORCE}
 CONTACT_N = 3.0  # the dirt's contact threshold
 
 
-def _loop(loaded: LoadedPolicy, time_limit_s: float = 60.0) -> ControlLoop:
-    env = WipeEnv(loaded.env_config(time_limit=round(time_limit_s * EnvConfig().tick_hz)))
-    return loaded.loop(env, "TF")
+def _worker(loaded: LoadedPolicy) -> TrialWorker:
+    """The evaluation's own trial worker (the protocol's environment and time limit, run_trial),
+    serving ``loaded`` as it is, wrapped graphs included; its boards go to a scratch folder."""
+    out = Path(tempfile.mkdtemp(prefix="early_advance-"))
+    return TrialWorker(EvalConfig(record=False), loaded.path.parent, out, loader=lambda _: loaded)
+
+
+def _loop(loaded: LoadedPolicy) -> ControlLoop:
+    return loaded.loop(_worker(loaded).env(loaded), "TF")
 
 
 def _episode(loop: ControlLoop, seed: int, scene: str, friction: str = "nominal") -> list:
@@ -162,7 +169,7 @@ def hold(ckpt: Path, scene: str, friction: str, seeds: list[int], force: np.ndar
     mean = torch.from_numpy(policy._state_mean[FORCE])
     std = torch.from_numpy(policy._state_std[FORCE])
     held = (torch.from_numpy(force) - mean) / std
-    manager_memory: list = [None]
+    manager_memory = None
 
     def held_force(state):
         if float((state[0, FORCE] * std + mean).norm()) <= CONTACT_N:
@@ -172,11 +179,12 @@ def hold(ckpt: Path, scene: str, friction: str, seeds: list[int], force: np.ndar
         return state
 
     def two_encodes(images, state, hist, mask):
-        manager_memory[0] = encode(images, held_force(state), hist, mask)
+        nonlocal manager_memory
+        manager_memory = encode(images, held_force(state), hist, mask)
         return encode(images, state, hist, mask)
 
     def held_evidence(memory, x, h, prev, images):
-        return evidence(manager_memory[0], held_force(x), h, prev, images)
+        return evidence(manager_memory, held_force(x), h, prev, images)
 
     graphs.encode, graphs.evidence = two_encodes, held_evidence
     _trials(loaded, scene, friction, seeds)
@@ -185,20 +193,23 @@ def hold(ckpt: Path, scene: str, friction: str, seeds: list[int], force: np.ndar
 def nocross(ckpt: Path, scene: str, friction: str, phase: int, seeds: list[int]) -> None:
     """Closed-loop trials where a chunk decoded for accepted phase ``phase`` is that phase's head
     alone: γ = 0 in Eqs. 7-8, so no step crosses into the next phase before the Manager accepts it
-    (π is still predicted). Chunks of the other phases are routed as usual."""
+    (π is still predicted; the γ reported is the 0 executed). Chunks of the other phases are routed
+    as usual by the frozen graph. The P3 chunk is the runtime's own eager decode
+    (policy.inference._Decode) over a generator held to the oracle gate γ = 0."""
     loaded = load_policy(ckpt)
     model = loaded.policy.model
+    generator = model.generator
     no_route = torch.zeros(1, model.cfg.horizon)
+    routed_forward = generator.forward
+    generator.forward = lambda memory, p, oracle_gamma=None, gate_mix=1.0: routed_forward(
+        memory, p, no_route, 0.0
+    )
+    current_only = _Decode(model)
+    decode = loaded.policy._graphs.decode
 
     def current_head(memory, accepted):
-        if int(accepted) != phase:
-            return decode(memory, accepted)
-        out = model.decode(memory, accepted, no_route, gate_mix=0.0)
-        actions = model.norm.unaction(out.actions[0])
-        actions = torch.cat([actions[:, :6], actions[:, 6:].clamp(0.0, 1.0)], dim=-1)
-        return actions, out.gamma_pred[0], torch.softmax(out.pi_logits[0], -1)
+        return current_only(memory, accepted) if int(accepted) == phase else decode(memory, accepted)
 
-    decode = loaded.policy._graphs.decode
     loaded.policy._graphs.decode = current_head
     _trials(loaded, scene, friction, seeds)
 
@@ -211,13 +222,10 @@ def rework(ckpt: Path, scene: str, friction: str, threshold: float, debounce: in
 
 
 def _trials(loaded: LoadedPolicy, scene: str, friction: str, seeds: list[int]) -> None:
-    config = EvalConfig(record=False)
-    loop = _loop(loaded, config.time_limit_s)
-    out = Path(f"/tmp/early_advance_{scene}_{friction}")
-    out.mkdir(parents=True, exist_ok=True)
+    worker = _worker(loaded)
     wins = 0
     for seed in seeds:
-        row = run_trial(loop, TrialSpec("TF", friction, seed, scene), config, out)
+        row = worker.run(TrialSpec("TF", friction, seed, scene)).row
         wins += row["success"]
         dirt = f"dirt {row['final_dirt']:.3f}"
         phases = "".join(str(p) for p in row["phase_sequence"])
